@@ -1,0 +1,73 @@
+"""Orbax checkpoints of a planner run: a pytree payload (train state, normaliser arrays) and a JSON
+`meta` (configs, dataset facts) per step, under <run>/checkpoints/<step>/.
+
+Atomicity is Orbax's own: a step is written to a temporary directory and renamed into place when
+complete, and `all_steps()` lists only finalised steps, so a crash mid-save leaves the previous
+checkpoint as the latest (tests/faults cover it). Saves are synchronous so a returned save is on disk.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import jax
+import orbax.checkpoint as ocp
+
+from ple_jax.errors import PleInputError, require
+
+FORMAT = "ple_jax.checkpoint/1"
+
+
+def manager(directory: str | os.PathLike, max_to_keep: int | None = 3, create: bool = True) -> ocp.CheckpointManager:
+    directory = Path(directory).absolute()
+    if not create:
+        require(directory.is_dir(), f"{directory}: no checkpoint directory")
+    options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=create, enable_async_checkpointing=False)
+    return ocp.CheckpointManager(directory, options=options, item_names=("state", "meta"))
+
+
+def save(mngr: ocp.CheckpointManager, step: int, payload: Any, meta: dict) -> None:
+    meta = {"format": FORMAT, **meta}
+    mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(payload), meta=ocp.args.JsonSave(meta)), force=True)
+    mngr.wait_until_finished()
+
+
+def read_meta(mngr: ocp.CheckpointManager, step: int | None = None) -> tuple[int, dict]:
+    """(step, meta) of `step` or of the latest finalised checkpoint."""
+    step = mngr.latest_step() if step is None else step
+    require(step is not None, f"{mngr.directory}: holds no finished checkpoint")
+    meta_path = Path(mngr.directory) / str(step) / "meta" / "metadata"
+    try:
+        meta = mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+    except Exception as e:  # orbax raises several types for a damaged step
+        raise PleInputError(f"{mngr.directory}: checkpoint step {step} cannot be read ({type(e).__name__}: {e})") from None
+    require(isinstance(meta, dict) and meta.get("format") == FORMAT, f"{meta_path}: not a ple_jax checkpoint (format {FORMAT!r} expected)")
+    return step, meta
+
+
+def restore(mngr: ocp.CheckpointManager, step: int, template: Any) -> Any:
+    """The payload of `step`, shaped like `template` (arrays or jax.ShapeDtypeStruct leaves)."""
+    abstract = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), template)
+    try:
+        return mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract)))["state"]
+    except Exception as e:
+        raise PleInputError(f"{mngr.directory}: checkpoint step {step} does not match this config ({type(e).__name__}: {str(e)[:300]})") from None
+
+
+def check_same(saved: dict, wanted: dict, where: str, ignore: tuple[str, ...] = ()) -> None:
+    """Stop with the differing fields when a checkpoint's config is not the one asked for."""
+    diff = {k: (saved.get(k), wanted.get(k)) for k in set(saved) | set(wanted) if k not in ignore and saved.get(k) != wanted.get(k)}
+    if diff:
+        lines = ", ".join(f"{k}: checkpoint {a!r} vs requested {b!r}" for k, (a, b) in sorted(diff.items()))
+        raise PleInputError(f"{where}: checkpoint was made with another config ({lines})")
+
+
+def write_json_atomic(path: str | os.PathLike, doc: Any) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=1, sort_keys=True))
+    os.replace(tmp, path)

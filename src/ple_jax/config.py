@@ -1,0 +1,135 @@
+"""Typed, frozen configs. Sizes and counts are static (pytree_node=False); continuous
+hyper-parameters (learning rates, dropout, guidance weights) are traced so a sweep over them is a vmap.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from flax import struct
+
+from ple_jax.errors import require
+
+
+@struct.dataclass
+class ModelConfig:
+    """Temporal U-Net + PLE encoder + inverse dynamics.
+
+    variant: 'states' diffuses [H, S] and reads actions from the inverse-dynamics MLP (Decision
+    Diffuser, default); 'joint' diffuses [H, S + A] and takes the plan's first action (Diffuser).
+    """
+
+    obs_dim: int = struct.field(pytree_node=False, default=17)
+    act_dim: int = struct.field(pytree_node=False, default=6)
+    horizon: int = struct.field(pytree_node=False, default=16)
+    dim: int = struct.field(pytree_node=False, default=32)
+    dim_mults: tuple[int, ...] = struct.field(pytree_node=False, default=(1, 2, 4))
+    d_e: int = struct.field(pytree_node=False, default=16)
+    variant: Literal["states", "joint"] = struct.field(pytree_node=False, default="states")
+    kernel_size: int = struct.field(pytree_node=False, default=5)
+    groups: int = struct.field(pytree_node=False, default=8)
+    inv_hidden: int = struct.field(pytree_node=False, default=256)
+
+    @property
+    def transition_dim(self) -> int:
+        """D: features diffused per timestep."""
+        return self.obs_dim + (self.act_dim if self.variant == "joint" else 0)
+
+    def validate(self) -> "ModelConfig":
+        require(self.obs_dim > 0 and self.act_dim > 0, f"model: obs_dim and act_dim must be > 0, got {self.obs_dim}, {self.act_dim}")
+        require(self.d_e > 0, f"model.d_e must be > 0, got {self.d_e}")
+        require(self.variant in ("states", "joint"), f"model.variant must be 'states' or 'joint', got {self.variant!r}")
+        require(self.dim > 0 and self.dim % self.groups == 0, f"model.dim={self.dim} must be a positive multiple of groups={self.groups}")
+        factor = 2 ** (len(self.dim_mults) - 1)
+        require(self.horizon > 1 and self.horizon % factor == 0,
+                f"model.horizon={self.horizon} must be > 1 and divisible by 2^(len(dim_mults)-1)={factor}")
+        return self
+
+
+@struct.dataclass
+class DiffusionConfig:
+    """K-step cosine-schedule ε-prediction diffusion (Decision Diffuser)."""
+
+    n_steps: int = struct.field(pytree_node=False, default=50)
+    p_drop: float = 0.25
+    clip_x0: bool = struct.field(pytree_node=False, default=True)
+
+    def validate(self) -> "DiffusionConfig":
+        require(self.n_steps >= 2, f"diffusion.n_steps must be >= 2, got {self.n_steps}")
+        require(0.0 <= float(self.p_drop) < 1.0, f"diffusion.p_drop must be in [0, 1), got {self.p_drop}")
+        return self
+
+
+@struct.dataclass
+class PretrainConfig:
+    """Adam, batch, EMA (Decision Diffuser: 0.995 every 10 steps from step 2000), chunking, checkpoints."""
+
+    n_steps: int = struct.field(pytree_node=False, default=2000)
+    batch_size: int = struct.field(pytree_node=False, default=64)
+    chunk_size: int = struct.field(pytree_node=False, default=100)
+    checkpoint_every: int = struct.field(pytree_node=False, default=500)
+    ema_start: int = struct.field(pytree_node=False, default=200)
+    ema_every: int = struct.field(pytree_node=False, default=10)
+    lr: float = 2e-4
+    ema_decay: float = 0.995
+    inv_weight: float = 1.0
+    grad_clip: float = 1.0
+
+    def validate(self) -> "PretrainConfig":
+        require(self.n_steps > 0 and self.batch_size > 0 and self.chunk_size > 0, "pretrain: n_steps, batch_size, chunk_size must be > 0")
+        require(self.checkpoint_every % self.chunk_size == 0,
+                f"pretrain.checkpoint_every={self.checkpoint_every} must be a multiple of chunk_size={self.chunk_size}")
+        require(float(self.lr) > 0, f"pretrain.lr must be > 0, got {self.lr}")
+        require(0.0 <= float(self.ema_decay) < 1.0, f"pretrain.ema_decay must be in [0, 1), got {self.ema_decay}")
+        return self
+
+
+@struct.dataclass
+class AdaptConfig:
+    """Preference inversion: Adam on (z_w, z_l) per user, θ frozen. Paper: N_adapt = 5000."""
+
+    n_steps: int = struct.field(pytree_node=False, default=500)
+    batch_size: int = struct.field(pytree_node=False, default=32)
+    chunk_size: int = struct.field(pytree_node=False, default=100)
+    prior: Literal["uniform", "gaussian", "fixed"] = struct.field(pytree_node=False, default="uniform")
+    project: bool = struct.field(pytree_node=False, default=True)
+    lr: float = 1e-2
+
+    def validate(self) -> "AdaptConfig":
+        require(self.prior in ("uniform", "gaussian", "fixed"), f"adapt.prior must be uniform|gaussian|fixed, got {self.prior!r}")
+        require(self.n_steps > 0 and self.batch_size > 0 and self.chunk_size > 0, "adapt: n_steps, batch_size, chunk_size must be > 0")
+        require(float(self.lr) > 0, f"adapt.lr must be > 0, got {self.lr}")
+        return self
+
+
+@struct.dataclass
+class SampleConfig:
+    """Generation: ε̂ = (1+v)[(1+u) ε(z_w) − u ε(z_l)] − v ε(∅). Paper: u = 0.02."""
+
+    n_steps: int = struct.field(pytree_node=False, default=10)
+    method: Literal["ddim", "ddpm"] = struct.field(pytree_node=False, default="ddim")
+    u: float = 0.02
+    v: float = 0.2
+    noise_scale: float = 0.5
+
+    def validate(self) -> "SampleConfig":
+        require(self.method in ("ddim", "ddpm"), f"sample.method must be ddim|ddpm, got {self.method!r}")
+        require(self.n_steps >= 1, f"sample.n_steps must be >= 1, got {self.n_steps}")
+        require(float(self.u) >= 0, f"sample.u must be >= 0, got {self.u}")
+        require(float(self.v) >= 0, f"sample.v must be >= 0, got {self.v}")
+        return self
+
+
+def to_dict(cfg) -> dict:
+    """A config as plain JSON-able data (tuples become lists)."""
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(cls, d: dict):
+    """Inverse of to_dict; unknown keys are an error naming the config class."""
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = set(d) - set(names)
+    require(not unknown, f"{cls.__name__}: unknown fields {sorted(unknown)}")
+    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()}
+    return cls(**kw)

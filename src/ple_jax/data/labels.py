@@ -1,0 +1,151 @@
+"""Preference labels: query pairs of segments, per user, and the documented JSON label file.
+
+Label file (`ple_jax.labels/1`)::
+
+    {"format": "ple_jax.labels/1", "horizon": 16,
+     "users": {"alice": [{"episode_1": 3, "start_1": 10, "episode_2": 7, "start_2": 0, "label": 1.0}, ...],
+               "bob": [...]}}
+
+`label` is 1.0 when segment 1 is preferred, 0.0 when segment 2 is, 0.5 for "can't tell" (kept in the
+file, ignored by preference inversion). Segments index the episodes of the dataset the labels were
+made on; `validate_labels` checks every index before any work starts.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import jax.numpy as jnp
+from flax import struct
+
+from ple_jax.errors import PleInputError, require
+from ple_jax.types import Array
+
+FORMAT = "ple_jax.labels/1"
+PAIR_KEYS = ("episode_1", "start_1", "episode_2", "start_2", "label")
+
+
+@struct.dataclass
+class PreferenceLabels:
+    """N query pairs: episode_1, start_1, episode_2, start_2 [N] int; label [N] float in {0, 0.5, 1}."""
+
+    episode_1: Array
+    start_1: Array
+    episode_2: Array
+    start_2: Array
+    label: Array
+
+    @property
+    def num_pairs(self) -> int:
+        return int(np.asarray(self.label).shape[0])
+
+    def take(self, n: int) -> "PreferenceLabels":
+        """The first n pairs (nested N_query subsets: take(10) ⊂ take(25) ⊂ ...)."""
+        return PreferenceLabels(*(a[:n] for a in (self.episode_1, self.start_1, self.episode_2, self.start_2, self.label)))
+
+
+@struct.dataclass
+class WinnerLoser:
+    """Per-user decided pairs, padded to N: episode_w, start_w, episode_l, start_l [U, N] int; valid [U, N] bool."""
+
+    episode_w: Array
+    start_w: Array
+    episode_l: Array
+    start_l: Array
+    valid: Array
+
+
+def to_winner_loser(labels: list[PreferenceLabels]) -> WinnerLoser:
+    """Stack U users' labels into [U, N_max] winner/loser indices; ties (0.5) become invalid rows."""
+    require(len(labels) > 0, "labels: no users")
+    n_max = max(max(l.num_pairs for l in labels), 1)
+
+    def pad(a, fill=0):
+        a = np.asarray(a)
+        return np.concatenate([a, np.full((n_max - a.shape[0],), fill, a.dtype)])
+
+    rows = []
+    for l in labels:
+        lab = np.asarray(l.label, np.float32)
+        first = lab > 0.5
+        ew = np.where(first, l.episode_1, l.episode_2)
+        sw = np.where(first, l.start_1, l.start_2)
+        el = np.where(first, l.episode_2, l.episode_1)
+        sl = np.where(first, l.start_2, l.start_1)
+        valid = lab != 0.5
+        rows.append([pad(ew), pad(sw), pad(el), pad(sl), pad(valid, False)])
+    cols = [jnp.asarray(np.stack([r[i] for r in rows])) for i in range(5)]
+    return WinnerLoser(*[c.astype(jnp.int32) for c in cols[:4]], valid=cols[4].astype(bool))
+
+
+def validate_labels(labels: PreferenceLabels, lengths, horizon: int, source: str = "labels") -> None:
+    """Check every pair names existing segments of the dataset: lengths [E] of its episodes."""
+    lengths = np.asarray(lengths)
+    n_ep = lengths.shape[0]
+    lab = np.asarray(labels.label)
+    bad = ~np.isin(lab, (0.0, 0.5, 1.0))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise PleInputError(f"{source}: pair {i}: label must be 0, 0.5 or 1, got {lab[i]}")
+    for side in ("1", "2"):
+        ep = np.asarray(getattr(labels, f"episode_{side}"))
+        st = np.asarray(getattr(labels, f"start_{side}"))
+        out = (ep < 0) | (ep >= n_ep)
+        if out.any():
+            i = int(np.argmax(out))
+            raise PleInputError(f"{source}: pair {i}: episode_{side}={ep[i]} does not exist (dataset has {n_ep} episodes)")
+        end = st + horizon
+        short = (st < 0) | (end > lengths[ep])
+        if short.any():
+            i = int(np.argmax(short))
+            raise PleInputError(
+                f"{source}: pair {i}: segment {side} [{st[i]}, {end[i]}) is outside episode {ep[i]} of length {lengths[ep[i]]}"
+            )
+
+
+def save_labels(path: str | os.PathLike, users: dict[str, PreferenceLabels], horizon: int) -> None:
+    """Write the JSON label file atomically (temp file + rename)."""
+    doc = {"format": FORMAT, "horizon": int(horizon), "users": {}}
+    for name, l in users.items():
+        cols = [np.asarray(getattr(l, k)) for k in PAIR_KEYS]
+        doc["users"][name] = [
+            {k: (float(c[i]) if k == "label" else int(c[i])) for k, c in zip(PAIR_KEYS, cols)} for i in range(l.num_pairs)
+        ]
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=1))
+    os.replace(tmp, path)
+
+
+def load_labels(path: str | os.PathLike) -> tuple[dict[str, PreferenceLabels], int]:
+    """Read a label file -> ({user: PreferenceLabels}, horizon). Errors name the file and the field."""
+    path = Path(path)
+    require(path.is_file(), f"{path}: label file not found")
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise PleInputError(f"{path}: not valid JSON ({e})") from None
+    require(isinstance(doc, dict) and doc.get("format") == FORMAT, f"{path}: 'format' must be {FORMAT!r}")
+    require(isinstance(doc.get("horizon"), int) and doc["horizon"] > 0, f"{path}: 'horizon' must be a positive integer")
+    users = doc.get("users")
+    require(isinstance(users, dict) and users, f"{path}: 'users' must be a non-empty object")
+    out = {}
+    for name, pairs in users.items():
+        require(isinstance(pairs, list) and pairs, f"{path}: users.{name} must be a non-empty list of pairs")
+        cols = {k: [] for k in PAIR_KEYS}
+        for i, p in enumerate(pairs):
+            missing = [k for k in PAIR_KEYS if not isinstance(p, dict) or k not in p]
+            require(not missing, f"{path}: users.{name}[{i}] is missing {missing}")
+            for k in PAIR_KEYS:
+                v = p[k]
+                require(isinstance(v, (int, float)) and not isinstance(v, bool), f"{path}: users.{name}[{i}].{k} must be a number")
+                cols[k].append(v)
+        out[name] = PreferenceLabels(
+            *(jnp.asarray(np.asarray(cols[k], np.int32)) for k in PAIR_KEYS[:4]),
+            label=jnp.asarray(np.asarray(cols["label"], np.float32)),
+        )
+    return out, doc["horizon"]

@@ -1,0 +1,13 @@
+"""Reward-free pretraining with a learned PLE placeholder."""
+
+from ple_jax.pretrain.train import (
+    DivergedError,
+    PretrainData,
+    Pretrainer,
+    TrainState,
+    fit,
+    make_pretrain,
+    prepare_data,
+)
+
+__all__ = ["DivergedError", "PretrainData", "Pretrainer", "TrainState", "fit", "make_pretrain", "prepare_data"]

@@ -1,0 +1,271 @@
+"""Reward-free pretraining of ε_θ, the PLE encoder f and inverse dynamics, end to end.
+
+`make_pretrain(model_cfg, diffusion_cfg, pretrain_cfg)` does the static work and returns a
+`Pretrainer` whose `init(key)` and `train_chunk(state, data, key)` are pure and jittable: a chunk is
+`lax.scan` over `chunk_size` steps, each step's randomness is `fold_in(key, step)`, so a run resumed
+from a checkpoint replays exactly the steps an uninterrupted run would. `fit` is the host loop
+(progress bar, metrics, Orbax checkpoints, NaN stop) and is not jittable.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+from tqdm.auto import tqdm
+
+from ple_jax import checkpoint as ckpt
+from ple_jax.config import DiffusionConfig, ModelConfig, PretrainConfig, to_dict
+from ple_jax.data.episodes import (
+    ContextTable,
+    Episodes,
+    SegmentIndex,
+    gather_segments,
+    make_context_table,
+    make_segment_index,
+    sample_segments,
+    segment_context,
+    validate_episodes,
+)
+from ple_jax.data.normalization import Normalizer, fit_normalizer
+from ple_jax.diffusion.losses import denoising_error, draw_noise
+from ple_jax.diffusion.schedule import Schedule, cosine_schedule
+from ple_jax.errors import PleInputError, require
+from ple_jax.models.planner import Planner
+from ple_jax.types import Array, Metrics, Params, PRNGKey
+
+
+@struct.dataclass
+class PretrainData:
+    """Normalised dataset on device.
+
+    diffused [E, L, D] (what the U-Net models) · observations [E, L, S] · actions [E, L, A] ·
+    context: prefix sums of τ_full = [obs ‖ act] for f · index: valid segment starts.
+    """
+
+    diffused: Array
+    observations: Array
+    actions: Array
+    context: ContextTable
+    index: SegmentIndex
+
+
+def prepare_data(episodes: Episodes, model_cfg: ModelConfig, normalizer: Normalizer) -> PretrainData:
+    """Normalise episodes with `normalizer` (fitted on [obs ‖ act]) and build the sampler tables."""
+    s = model_cfg.obs_dim
+    feats = normalizer.normalize(jnp.concatenate([episodes.observations, episodes.actions], -1))
+    feats = feats * episodes.mask[..., None]
+    diffused = feats if model_cfg.variant == "joint" else feats[..., :s]
+    return PretrainData(
+        diffused=diffused,
+        observations=feats[..., :s],
+        actions=feats[..., s:],
+        context=make_context_table(feats, episodes.mask),
+        index=make_segment_index(episodes, model_cfg.horizon),
+    )
+
+
+def check_dataset(episodes: Episodes, model_cfg: ModelConfig, source: str = "dataset") -> dict:
+    """Validate before any work; returns facts stored in checkpoints (sizes, skipped episodes)."""
+    usable = validate_episodes(episodes, model_cfg.horizon, source)
+    require(episodes.obs_dim == model_cfg.obs_dim, f"{source}: observations have {episodes.obs_dim} features, model.obs_dim={model_cfg.obs_dim}")
+    require(episodes.act_dim == model_cfg.act_dim, f"{source}: actions have {episodes.act_dim} features, model.act_dim={model_cfg.act_dim}")
+    return {
+        "num_episodes": episodes.num_episodes,
+        "max_length": episodes.max_length,
+        "obs_dim": episodes.obs_dim,
+        "act_dim": episodes.act_dim,
+        "episodes_shorter_than_horizon": int((~usable).sum()),
+    }
+
+
+@struct.dataclass
+class TrainState:
+    step: Array
+    params: Params
+    ema_params: Params
+    opt_state: optax.OptState
+
+
+@dataclasses.dataclass(frozen=True)
+class Pretrainer:
+    model_cfg: ModelConfig
+    diffusion_cfg: DiffusionConfig
+    cfg: PretrainConfig
+    planner: Planner
+    schedule: Schedule
+    optimizer: optax.GradientTransformation
+    init: Callable[[PRNGKey], TrainState]
+    loss: Callable[[Params, PretrainData, PRNGKey], tuple[Array, Metrics]]
+    train_chunk: Callable[[TrainState, PretrainData, PRNGKey], tuple[TrainState, Metrics]]
+
+    def meta(self, dataset: dict, normalizer: Normalizer | None = None) -> dict:
+        meta = {
+            "model": to_dict(self.model_cfg),
+            "diffusion": to_dict(self.diffusion_cfg),
+            "pretrain": to_dict(self.cfg),
+            "dataset": dataset,
+        }
+        if normalizer is not None:
+            meta["normalizer"] = {"kind": normalizer.kind, "num_quantiles": int(normalizer.quantiles.shape[0])}
+        return meta
+
+
+def make_pretrain(model_cfg: ModelConfig, diffusion_cfg: DiffusionConfig, cfg: PretrainConfig) -> Pretrainer:
+    model_cfg, diffusion_cfg, cfg = model_cfg.validate(), diffusion_cfg.validate(), cfg.validate()
+    planner = Planner(model_cfg)
+    schedule = cosine_schedule(diffusion_cfg.n_steps)
+    optimizer = optax.chain(
+        optax.clip_by_global_norm(cfg.grad_clip),
+        optax.inject_hyperparams(optax.adam)(learning_rate=cfg.lr),
+    )
+    h, s = model_cfg.horizon, model_cfg.obs_dim
+
+    def init(key: PRNGKey) -> TrainState:
+        params = planner.init(key)
+        ema = jax.tree_util.tree_map(jnp.copy, params)  # distinct buffers: train_chunk donates the state
+        return TrainState(step=jnp.zeros((), jnp.int32), params=params, ema_params=ema, opt_state=optimizer.init(params))
+
+    def loss(params: Params, data: PretrainData, key: PRNGKey) -> tuple[Array, Metrics]:
+        k_seg, k_drop, k_noise = jax.random.split(key, 3)
+        ep, st = sample_segments(k_seg, data.index, cfg.batch_size)
+        x0 = gather_segments(data.diffused, ep, st, h)
+        pooled, has_context = segment_context(data.context, ep, st, h)
+        z = planner.encode_pooled(params, pooled)
+        use = has_context & ~jax.random.bernoulli(k_drop, diffusion_cfg.p_drop, (cfg.batch_size,))
+        k, noise = draw_noise(k_noise, schedule, x0.shape)
+        err = denoising_error(lambda x, kk: planner.eps(params, x, kk, z, use), schedule, x0, k, noise, s)
+        diffusion_loss = err.mean()
+        metrics = {"pretrain/diffusion_loss": diffusion_loss, "pretrain/z_mean": z.mean()}
+        total = diffusion_loss
+        if model_cfg.variant == "states":
+            obs = gather_segments(data.observations, ep, st, h)
+            act = gather_segments(data.actions, ep, st, h)
+            pred = planner.inverse(params, obs[:, :-1], obs[:, 1:])
+            inv_loss = ((pred - act[:, :-1]) ** 2).mean()
+            metrics["pretrain/inverse_loss"] = inv_loss
+            total = total + cfg.inv_weight * inv_loss
+        metrics["pretrain/loss"] = total
+        return total, metrics
+
+    def train_step(state: TrainState, data: PretrainData, key: PRNGKey) -> tuple[TrainState, Metrics]:
+        (_, metrics), grads = jax.value_and_grad(loss, has_aux=True)(state.params, data, jax.random.fold_in(key, state.step))
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        step = state.step + 1
+        in_warmup = step < cfg.ema_start
+        do_ema = (step % cfg.ema_every) == 0
+        ema = jax.tree_util.tree_map(
+            lambda e, p: jnp.where(in_warmup, p, jnp.where(do_ema, cfg.ema_decay * e + (1 - cfg.ema_decay) * p, e)),
+            state.ema_params,
+            params,
+        )
+        metrics = {
+            **metrics,
+            "pretrain/grad_norm": optax.global_norm(grads),
+            "pretrain/update_norm": optax.global_norm(updates),
+            "pretrain/param_norm": optax.global_norm(params),
+        }
+        return TrainState(step=step, params=params, ema_params=ema, opt_state=opt_state), metrics
+
+    def train_chunk(state: TrainState, data: PretrainData, key: PRNGKey) -> tuple[TrainState, Metrics]:
+        """cfg.chunk_size steps; metrics averaged over the chunk (last-step values for norms)."""
+        state, metrics = jax.lax.scan(lambda st, _: train_step(st, data, key), state, None, length=cfg.chunk_size)
+        return state, jax.tree_util.tree_map(jnp.mean, metrics)
+
+    return Pretrainer(model_cfg, diffusion_cfg, cfg, planner, schedule, optimizer, init, loss, train_chunk)
+
+
+def normalizer_payload(n: Normalizer) -> dict:
+    return {"a": n.a, "b": n.b, "quantiles": n.quantiles}
+
+
+def normalizer_template(meta: dict) -> dict:
+    f = meta["model"]["obs_dim"] + meta["model"]["act_dim"]
+    q = meta["normalizer"]["num_quantiles"]
+    z = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32)
+    return {"a": z(f), "b": z(f), "quantiles": z(q, f)}
+
+
+class DivergedError(RuntimeError):
+    """Raised when a chunk produces a non-finite loss; the last good checkpoint is kept."""
+
+
+def fit(
+    trainer: Pretrainer,
+    episodes: Episodes,
+    key: PRNGKey,
+    run_dir: str | Path | None = None,
+    normalizer_kind: str = "cdf",
+    dataset_name: str = "dataset",
+    progress: bool = True,
+    stop_after_chunks: int | None = None,
+) -> tuple[TrainState, Normalizer]:
+    """Train to `cfg.n_steps`, resuming from the latest checkpoint under run_dir if there is one.
+
+    Host loop, not jittable. Writes <run_dir>/checkpoints (Orbax) and <run_dir>/metrics.jsonl.
+    `stop_after_chunks` ends early (used by tests to simulate an interrupted run).
+    """
+    cfg = trainer.cfg
+    facts = check_dataset(episodes, trainer.model_cfg, dataset_name)
+    facts["name"] = dataset_name
+    mngr = None
+    state = trainer.init(jax.random.fold_in(key, 0))
+    normalizer = None
+    if run_dir is not None:
+        run_dir = Path(run_dir)
+        mngr = ckpt.manager(run_dir / "checkpoints")
+        if mngr.latest_step() is not None:
+            step, meta = ckpt.read_meta(mngr)
+            wanted = trainer.meta(facts)
+            for part in ("model", "diffusion"):
+                ckpt.check_same(meta[part], wanted[part], f"{mngr.directory}/{step} [{part}]")
+            ckpt.check_same(meta["pretrain"], wanted["pretrain"], f"{mngr.directory}/{step} [pretrain]", ignore=("n_steps",))
+            ckpt.check_same(meta["dataset"], wanted["dataset"], f"{mngr.directory}/{step} [dataset]")
+            require(meta["normalizer"]["kind"] == normalizer_kind, f"{mngr.directory}/{step}: normalizer {meta['normalizer']['kind']!r} vs requested {normalizer_kind!r}")
+            restored = ckpt.restore(mngr, step, {"state": state, "normalizer": normalizer_template(meta)})
+            state = restored["state"]
+            n = restored["normalizer"]
+            normalizer = Normalizer(n["a"], n["b"], n["quantiles"], normalizer_kind)
+    if normalizer is None:
+        feats = np.concatenate([np.asarray(episodes.observations), np.asarray(episodes.actions)], -1)
+        normalizer = fit_normalizer(feats, np.asarray(episodes.mask), normalizer_kind)
+    data = prepare_data(episodes, trainer.model_cfg, normalizer)
+    meta = trainer.meta(facts, normalizer)
+    train_key = jax.random.fold_in(key, 1)
+    chunk = jax.jit(trainer.train_chunk, donate_argnums=(0,))
+    start = int(state.step)
+    n_chunks = max(0, math.ceil((cfg.n_steps - start) / cfg.chunk_size))
+    log = open(run_dir / "metrics.jsonl", "a") if run_dir is not None else None
+    bar = tqdm(total=cfg.n_steps, initial=start, disable=not progress, desc="pretrain", unit="step", dynamic_ncols=True)
+    try:
+        for i in range(n_chunks):
+            if stop_after_chunks is not None and i >= stop_after_chunks:
+                break
+            state, metrics = chunk(state, data, train_key)
+            metrics = {k: float(v) for k, v in metrics.items()}
+            step = int(state.step)
+            if not all(math.isfinite(v) for v in metrics.values()):
+                bad = sorted(k for k, v in metrics.items() if not math.isfinite(v))
+                last = mngr.latest_step() if mngr is not None else None
+                raise DivergedError(f"pretrain diverged in the chunk ending at step {step}: non-finite {bad}; last good checkpoint: {last}")
+            bar.update(step - bar.n)
+            bar.set_postfix(loss=f"{metrics['pretrain/loss']:.4f}")
+            if log is not None:
+                log.write(json.dumps({"step": step, **metrics}) + "\n")
+                log.flush()
+            if mngr is not None and (step % cfg.checkpoint_every == 0 or step >= cfg.n_steps):
+                ckpt.save(mngr, step, {"state": state, "normalizer": normalizer_payload(normalizer)}, meta)
+    finally:
+        bar.close()
+        if log is not None:
+            log.close()
+    return state, normalizer
