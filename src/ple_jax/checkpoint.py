@@ -59,6 +59,7 @@ def restore(mngr: ocp.CheckpointManager, step: int, template: Any) -> Any:
 
 def check_same(saved: dict, wanted: dict, where: str, ignore: tuple[str, ...] = ()) -> None:
     """Stop with the differing fields when a checkpoint's config is not the one asked for."""
+    saved, wanted = json.loads(json.dumps(saved)), json.loads(json.dumps(wanted))  # tuples -> lists
     diff = {k: (saved.get(k), wanted.get(k)) for k in set(saved) | set(wanted) if k not in ignore and saved.get(k) != wanted.get(k)}
     if diff:
         lines = ", ".join(f"{k}: checkpoint {a!r} vs requested {b!r}" for k, (a, b) in sorted(diff.items()))

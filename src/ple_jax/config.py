@@ -87,18 +87,25 @@ class PretrainConfig:
 
 @struct.dataclass
 class AdaptConfig:
-    """Preference inversion: Adam on (z_w, z_l) per user, θ frozen. Paper: N_adapt = 5000."""
+    """Preference inversion: Adam on (z_w, z_l) per user, θ frozen. Paper: N_adapt = 5000.
+
+    project: clip z to [0, 1] after each step (the range f's sigmoid gave the model in pretraining).
+    batching: 'fold' puts all users into one U-Net batch (the gradient of Σ_u L_u w.r.t. the stacked
+    z is exactly the stack of per-user gradients); 'vmap' maps the per-user loss over users.
+    """
 
     n_steps: int = struct.field(pytree_node=False, default=500)
     batch_size: int = struct.field(pytree_node=False, default=32)
     chunk_size: int = struct.field(pytree_node=False, default=100)
     prior: Literal["uniform", "gaussian", "fixed"] = struct.field(pytree_node=False, default="uniform")
     project: bool = struct.field(pytree_node=False, default=True)
+    batching: Literal["fold", "vmap"] = struct.field(pytree_node=False, default="fold")
     lr: float = 1e-2
 
     def validate(self) -> "AdaptConfig":
         require(self.prior in ("uniform", "gaussian", "fixed"), f"adapt.prior must be uniform|gaussian|fixed, got {self.prior!r}")
         require(self.n_steps > 0 and self.batch_size > 0 and self.chunk_size > 0, "adapt: n_steps, batch_size, chunk_size must be > 0")
+        require(self.batching in ("fold", "vmap"), f"adapt.batching must be fold|vmap, got {self.batching!r}")
         require(float(self.lr) > 0, f"adapt.lr must be > 0, got {self.lr}")
         return self
 

@@ -33,6 +33,10 @@ class Planner:
         return InverseDynamics(self.cfg.act_dim, self.cfg.inv_hidden)
 
     def init(self, key: PRNGKey) -> Params:
+        """Fresh parameters (jitted: eager Flax init dispatches op by op and is slow on CPU)."""
+        return jax.jit(self._init)(key)
+
+    def _init(self, key: PRNGKey) -> Params:
         cfg = self.cfg
         k_u, k_e, k_i = jax.random.split(key, 3)
         x = jnp.zeros((1, cfg.horizon, cfg.transition_dim))

@@ -10,6 +10,7 @@ from a checkpoint replays exactly the steps an uninterrupted run would. `fit` is
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 from pathlib import Path
@@ -59,7 +60,12 @@ class PretrainData:
 
 
 def prepare_data(episodes: Episodes, model_cfg: ModelConfig, normalizer: Normalizer) -> PretrainData:
-    """Normalise episodes with `normalizer` (fitted on [obs ‖ act]) and build the sampler tables."""
+    """Normalise episodes with `normalizer` (fitted on [obs ‖ act]) and build the sampler tables (jitted)."""
+    return _prepare_data(episodes, model_cfg, normalizer)
+
+
+@functools.partial(jax.jit, static_argnums=(1,))
+def _prepare_data(episodes: Episodes, model_cfg: ModelConfig, normalizer: Normalizer) -> PretrainData:
     s = model_cfg.obs_dim
     feats = normalizer.normalize(jnp.concatenate([episodes.observations, episodes.actions], -1))
     feats = feats * episodes.mask[..., None]
@@ -130,8 +136,8 @@ def make_pretrain(model_cfg: ModelConfig, diffusion_cfg: DiffusionConfig, cfg: P
     h, s = model_cfg.horizon, model_cfg.obs_dim
 
     def init(key: PRNGKey) -> TrainState:
-        params = planner.init(key)
-        ema = jax.tree_util.tree_map(jnp.copy, params)  # distinct buffers: train_chunk donates the state
+        params = planner._init(key)
+        ema = jax.tree_util.tree_map(lambda p: p + 0.0, params)  # distinct buffers: train_chunk donates the state
         return TrainState(step=jnp.zeros((), jnp.int32), params=params, ema_params=ema, opt_state=optimizer.init(params))
 
     def loss(params: Params, data: PretrainData, key: PRNGKey) -> tuple[Array, Metrics]:
@@ -181,7 +187,10 @@ def make_pretrain(model_cfg: ModelConfig, diffusion_cfg: DiffusionConfig, cfg: P
         state, metrics = jax.lax.scan(lambda st, _: train_step(st, data, key), state, None, length=cfg.chunk_size)
         return state, jax.tree_util.tree_map(jnp.mean, metrics)
 
-    return Pretrainer(model_cfg, diffusion_cfg, cfg, planner, schedule, optimizer, init, loss, train_chunk)
+    # jitted once here so every fit() with this trainer reuses the compiled programs
+    return Pretrainer(
+        model_cfg, diffusion_cfg, cfg, planner, schedule, optimizer, jax.jit(init), loss, jax.jit(train_chunk, donate_argnums=(0,))
+    )
 
 
 def normalizer_payload(n: Normalizer) -> dict:
@@ -241,7 +250,7 @@ def fit(
     data = prepare_data(episodes, trainer.model_cfg, normalizer)
     meta = trainer.meta(facts, normalizer)
     train_key = jax.random.fold_in(key, 1)
-    chunk = jax.jit(trainer.train_chunk, donate_argnums=(0,))
+    chunk = trainer.train_chunk
     start = int(state.step)
     n_chunks = max(0, math.ceil((cfg.n_steps - start) / cfg.chunk_size))
     log = open(run_dir / "metrics.jsonl", "a") if run_dir is not None else None

@@ -1,0 +1,29 @@
+"""Shared tiny configs. Every test compiles few programs: XLA:CPU compiles cost seconds each here."""
+
+import os
+
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+
+import pytest
+
+from ple_jax.config import DiffusionConfig, ModelConfig
+
+
+@pytest.fixture(scope="session")
+def tiny_model_cfg() -> ModelConfig:
+    return ModelConfig(obs_dim=4, act_dim=2, horizon=8, dim=16, dim_mults=(1, 2), d_e=4)
+
+
+@pytest.fixture(scope="session")
+def tiny_diffusion_cfg() -> DiffusionConfig:
+    return DiffusionConfig(n_steps=20)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _compilation_cache(tmp_path_factory):
+    """Identical programs compiled by several tests are compiled once per session."""
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("jax_cache")))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    yield

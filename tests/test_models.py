@@ -1,0 +1,74 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import flax.linen as nn
+
+from ple_jax.config import ModelConfig
+from ple_jax.errors import PleInputError
+from ple_jax.models import PLEEncoder, Planner, count_params
+from ple_jax.models.layers import Conv1d, ConvTranspose1d
+
+
+def test_param_counts_pinned(tiny_model_cfg):
+    params = Planner(tiny_model_cfg).init(jax.random.PRNGKey(0))
+    assert {k: count_params(v) for k, v in params.items()} == {"unet": 66372, "encoder": 28, "inverse": 68610}
+    joint = Planner(tiny_model_cfg.replace(variant="joint")).init(jax.random.PRNGKey(0))
+    assert set(joint) == {"unet", "encoder"} and count_params(joint["unet"]) == 66598
+
+
+def test_unet_shapes_and_null_context_ignores_context(tiny_model_cfg):
+    p = Planner(tiny_model_cfg)
+    params = p.init(jax.random.PRNGKey(0))
+    x = jax.random.normal(jax.random.PRNGKey(1), (3, 8, 4))
+    k = jnp.array([0, 5, 19])
+    c1, c2 = jnp.zeros((3, 4)), jnp.ones((3, 4))
+    null = jnp.zeros((3,), bool)
+    eps = jax.jit(p.eps)
+    e1 = eps(params, x, k, c1, null)
+    assert e1.shape == (3, 8, 4)
+    np.testing.assert_array_equal(e1, eps(params, x, k, c2, null))
+    assert not np.allclose(eps(params, x, k, c1, ~null), eps(params, x, k, c2, ~null))
+
+
+@pytest.mark.parametrize("bad", [dict(d_e=0), dict(d_e=-3), dict(horizon=6, dim_mults=(1, 2, 4)), dict(variant="both"), dict(dim=12)])
+def test_bad_model_config(bad):
+    with pytest.raises(PleInputError, match="model"):
+        ModelConfig(**bad).validate()
+
+
+def test_conv1d_equals_flax_conv():
+    x = jax.random.normal(jax.random.PRNGKey(0), (2, 4, 6))
+    for k, stride in [(5, 1), (3, 2), (1, 1)]:
+        ours = Conv1d(7, k, stride)
+        params = ours.init(jax.random.PRNGKey(1), x)
+        pad = ((k - 1) // 2, k // 2) if stride == 1 else ((1, 1),)[0]
+        ref = nn.Conv(7, (k,), strides=(stride,), padding=(pad,))
+        np.testing.assert_allclose(ours.apply(params, x), ref.apply(params, x), rtol=1e-5, atol=1e-5)
+
+
+def test_conv_transpose_doubles_length_and_is_linear():
+    x = jax.random.normal(jax.random.PRNGKey(0), (2, 4, 6))
+    m = ConvTranspose1d(5)
+    params = m.init(jax.random.PRNGKey(1), x)
+    params = jax.tree_util.tree_map(lambda a: a, params)
+    y = m.apply(params, x)
+    assert y.shape == (2, 8, 5)
+    b = params["params"]["bias"]
+    np.testing.assert_allclose(m.apply(params, 2 * x) - b, 2 * (y - b), rtol=1e-5, atol=1e-5)
+
+
+def test_encoder_masks_segment_and_pooled_path_is_exact():
+    enc = PLEEncoder(3)
+    tau = jax.random.normal(jax.random.PRNGKey(0), (2, 10, 5))
+    keep = jnp.ones((2, 10), bool).at[:, 2:6].set(False).at[1, 8:].set(False)  # segment [2, 6); episode 1 padded
+    params = enc.init(jax.random.PRNGKey(1), tau, keep)
+    z = enc.apply(params, tau, keep)
+    assert z.shape == (2, 3) and bool(((z > 0) & (z < 1)).all())
+    # changing the hidden segment or the padding does not change z
+    tau2 = tau.at[:, 2:6].set(100.0).at[1, 8:].set(-100.0)
+    np.testing.assert_allclose(enc.apply(params, tau2, keep), z, rtol=1e-6)
+    # the pooled fast path used in pretraining is the same function
+    w = keep[..., None].astype(jnp.float32)
+    pooled = (tau * w).sum(1) / w.sum(1)
+    np.testing.assert_allclose(enc.apply(params, pooled, method=PLEEncoder.from_pooled), z, rtol=1e-5, atol=1e-6)

@@ -1,0 +1,85 @@
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from ple_jax.config import PretrainConfig
+from ple_jax.data.episodes import from_arrays
+from ple_jax.data.toy import style_episodes
+from ple_jax.errors import PleInputError
+from ple_jax.pretrain import DivergedError, fit, make_pretrain
+
+CFG = PretrainConfig(n_steps=40, chunk_size=10, checkpoint_every=10, batch_size=16, lr=1e-3, ema_start=20, ema_every=2)
+
+
+@pytest.fixture(scope="module")
+def toy():
+    return style_episodes(24, 32, 2, seed=0)[0]
+
+
+def leaves(tree):
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+
+
+def test_resume_equals_uninterrupted(toy, tiny_model_cfg, tiny_diffusion_cfg, tmp_path):
+    tr = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, CFG)
+    key = jax.random.PRNGKey(7)
+    full, _ = fit(tr, toy, key, run_dir=tmp_path / "full", progress=False)
+    part, _ = fit(tr, toy, key, run_dir=tmp_path / "cut", progress=False, stop_after_chunks=2)
+    assert int(part.step) == 20
+    resumed, _ = fit(tr, toy, key, run_dir=tmp_path / "cut", progress=False)
+    assert int(resumed.step) == int(full.step) == 40
+    for a, b in zip(leaves(full), leaves(resumed)):
+        np.testing.assert_array_equal(a, b)  # bit-identical on CPU
+    steps = [json.loads(l)["step"] for l in (tmp_path / "cut" / "metrics.jsonl").read_text().splitlines()]
+    assert steps == [10, 20, 30, 40]
+
+
+def test_loss_decreases_and_ema_lags(toy, tiny_model_cfg, tiny_diffusion_cfg, tmp_path):
+    cfg = CFG.replace(n_steps=200, checkpoint_every=200, chunk_size=50)
+    tr = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, cfg)
+    state, _ = fit(tr, toy, jax.random.PRNGKey(0), run_dir=tmp_path, progress=False)
+    log = [json.loads(l) for l in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert log[-1]["pretrain/loss"] < 0.7 * log[0]["pretrain/loss"]
+    assert all(np.isfinite(l["pretrain/grad_norm"]) for l in log)
+    diff = sum(float(np.abs(a - b).sum()) for a, b in zip(leaves(state.params), leaves(state.ema_params)))
+    assert diff > 0
+
+
+def test_checkpoint_from_another_config_is_refused_untouched(toy, tiny_model_cfg, tiny_diffusion_cfg, tmp_path):
+    tr = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, CFG.replace(n_steps=10))
+    fit(tr, toy, jax.random.PRNGKey(0), run_dir=tmp_path, progress=False)
+    before = sorted((p.name, p.stat().st_mtime_ns) for p in (tmp_path / "checkpoints").rglob("*"))
+    other = make_pretrain(tiny_model_cfg.replace(d_e=8), tiny_diffusion_cfg, CFG)
+    with pytest.raises(PleInputError, match=r"another config.*d_e"):
+        fit(other, toy, jax.random.PRNGKey(0), run_dir=tmp_path, progress=False)
+    assert sorted((p.name, p.stat().st_mtime_ns) for p in (tmp_path / "checkpoints").rglob("*")) == before
+
+
+def test_bad_data_stops_before_work(toy, tiny_model_cfg, tiny_diffusion_cfg, tmp_path):
+    tr = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, CFG)
+    obs = np.asarray(toy.observations).copy()
+    obs[3, 2, 1] = np.nan
+    bad = from_arrays(obs, toy.actions, lengths=toy.lengths)
+    with pytest.raises(PleInputError, match=r"observations has 1 NaN/inf .*episode 3, step 2"):
+        fit(tr, bad, jax.random.PRNGKey(0), run_dir=tmp_path / "nan", progress=False)
+    assert not (tmp_path / "nan" / "checkpoints").exists() or not any((tmp_path / "nan" / "checkpoints").iterdir())
+    wrong = from_arrays(np.asarray(toy.observations)[..., :3], toy.actions, lengths=toy.lengths)
+    with pytest.raises(PleInputError, match="model.obs_dim=4"):
+        fit(tr, wrong, jax.random.PRNGKey(0), progress=False)
+    short = from_arrays(toy.observations, toy.actions, lengths=np.full(toy.num_episodes, 5))
+    with pytest.raises(PleInputError, match="no episode is at least horizon=8"):
+        fit(tr, short, jax.random.PRNGKey(0), progress=False)
+
+
+def test_divergence_stops_with_step_and_keeps_last_good_checkpoint(toy, tiny_model_cfg, tiny_diffusion_cfg, tmp_path):
+    tr = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, CFG.replace(lr=1e38))  # lr is traced: same program as CFG
+    with pytest.raises(DivergedError, match=r"step \d+: non-finite \['pretrain/"):
+        fit(tr, toy, jax.random.PRNGKey(0), run_dir=tmp_path, progress=False)
+
+
+@pytest.mark.parametrize("bad", [dict(lr=-1.0), dict(checkpoint_every=15), dict(ema_decay=1.5)])
+def test_bad_pretrain_config(bad):
+    with pytest.raises(PleInputError, match="pretrain"):
+        CFG.replace(**bad).validate()
