@@ -12,7 +12,7 @@ from ple_jax.models.layers import Conv1d, ConvTranspose1d
 
 def test_param_counts_pinned(tiny_model_cfg):
     params = Planner(tiny_model_cfg).init(jax.random.PRNGKey(0))
-    assert {k: count_params(v) for k, v in params.items()} == {"unet": 66372, "encoder": 28, "inverse": 68610}
+    assert {k: count_params(v) for k, v in params.items()} == {"unet": 66372, "encoder": 40, "inverse": 68610}
     joint = Planner(tiny_model_cfg.replace(variant="joint")).init(jax.random.PRNGKey(0))
     assert set(joint) == {"unet", "encoder"} and count_params(joint["unet"]) == 66598
 
@@ -59,7 +59,7 @@ def test_conv_transpose_doubles_length_and_is_linear():
 
 
 def test_encoder_masks_segment_and_pooled_path_is_exact():
-    enc = PLEEncoder(3)
+    enc = PLEEncoder(3, 5)
     tau = jax.random.normal(jax.random.PRNGKey(0), (2, 10, 5))
     keep = jnp.ones((2, 10), bool).at[:, 2:6].set(False).at[1, 8:].set(False)  # segment [2, 6); episode 1 padded
     params = enc.init(jax.random.PRNGKey(1), tau, keep)

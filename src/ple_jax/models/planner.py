@@ -26,7 +26,7 @@ class Planner:
 
     @property
     def encoder(self) -> PLEEncoder:
-        return PLEEncoder(self.cfg.d_e)
+        return PLEEncoder(self.cfg.d_e, self.cfg.obs_dim + self.cfg.act_dim)
 
     @property
     def inverse_dynamics(self) -> InverseDynamics:

@@ -8,6 +8,8 @@ from ple_jax.pretrain.train import (
     fit,
     make_pretrain,
     prepare_data,
+    Pretrained,
+    load_pretrained,
 )
 
-__all__ = ["DivergedError", "PretrainData", "Pretrainer", "TrainState", "fit", "make_pretrain", "prepare_data"]
+__all__ = ["DivergedError", "PretrainData", "Pretrainer", "TrainState", "fit", "make_pretrain", "prepare_data", "Pretrained", "load_pretrained"]

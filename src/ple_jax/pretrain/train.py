@@ -40,6 +40,7 @@ from ple_jax.data.normalization import Normalizer, fit_normalizer
 from ple_jax.diffusion.losses import denoising_error, draw_noise
 from ple_jax.diffusion.schedule import Schedule, cosine_schedule
 from ple_jax.errors import PleInputError, require
+from ple_jax.models.encoder import calibrate_encoder
 from ple_jax.models.planner import Planner
 from ple_jax.types import Array, Metrics, Params, PRNGKey
 
@@ -227,12 +228,12 @@ def fit(
     facts = check_dataset(episodes, trainer.model_cfg, dataset_name)
     facts["name"] = dataset_name
     mngr = None
-    state = trainer.init(jax.random.fold_in(key, 0))
+    state = None
     normalizer = None
     if run_dir is not None:
         run_dir = Path(run_dir)
         mngr = ckpt.manager(run_dir / "checkpoints")
-        if mngr.latest_step() is not None:
+        if mngr.latest_step() is not None:  # resume: refuse another config before any work
             step, meta = ckpt.read_meta(mngr)
             wanted = trainer.meta(facts)
             for part in ("model", "diffusion"):
@@ -240,14 +241,22 @@ def fit(
             ckpt.check_same(meta["pretrain"], wanted["pretrain"], f"{mngr.directory}/{step} [pretrain]", ignore=("n_steps",))
             ckpt.check_same(meta["dataset"], wanted["dataset"], f"{mngr.directory}/{step} [dataset]")
             require(meta["normalizer"]["kind"] == normalizer_kind, f"{mngr.directory}/{step}: normalizer {meta['normalizer']['kind']!r} vs requested {normalizer_kind!r}")
-            restored = ckpt.restore(mngr, step, {"state": state, "normalizer": normalizer_template(meta)})
+            template = {"state": jax.eval_shape(trainer.init, jax.random.PRNGKey(0)), "normalizer": normalizer_template(meta)}
+            restored = ckpt.restore(mngr, step, template)
             state = restored["state"]
             n = restored["normalizer"]
             normalizer = Normalizer(n["a"], n["b"], n["quantiles"], normalizer_kind)
+    if state is None:
+        state = trainer.init(jax.random.fold_in(key, 0))
     if normalizer is None:
         feats = np.concatenate([np.asarray(episodes.observations), np.asarray(episodes.actions)], -1)
         normalizer = fit_normalizer(feats, np.asarray(episodes.mask), normalizer_kind)
     data = prepare_data(episodes, trainer.model_cfg, normalizer)
+    if int(state.step) == 0:  # fresh run: frozen encoder calibration from the data (models/encoder.py)
+        ctx = data.context
+        means = ctx.prefix[jnp.arange(ctx.lengths.shape[0]), ctx.lengths] / jnp.maximum(ctx.lengths, 1)[:, None]
+        cal = lambda p: {**p, "encoder": calibrate_encoder(p["encoder"], means)}
+        state = state.replace(params=cal(state.params), ema_params=cal(state.ema_params))
     meta = trainer.meta(facts, normalizer)
     train_key = jax.random.fold_in(key, 1)
     chunk = trainer.train_chunk
@@ -278,3 +287,41 @@ def fit(
         if log is not None:
             log.close()
     return state, normalizer
+
+
+@dataclasses.dataclass(frozen=True)
+class Pretrained:
+    """A finished (or interrupted) pretraining run, ready for adaptation and sampling."""
+
+    trainer: Pretrainer
+    state: TrainState
+    normalizer: Normalizer
+    meta: dict
+    step: int
+
+    @property
+    def params(self) -> Params:
+        """EMA parameters (what the planner uses)."""
+        return self.state.ema_params
+
+
+def load_pretrained(run_dir: str | Path, step: int | None = None) -> Pretrained:
+    """Load <run_dir>/checkpoints at `step` (default: latest). Errors name the directory."""
+    from ple_jax.config import from_dict
+
+    run_dir = Path(run_dir)
+    ck = run_dir / "checkpoints" if (run_dir / "checkpoints").is_dir() else run_dir
+    mngr = ckpt.manager(ck, create=False)
+    step, meta = ckpt.read_meta(mngr, step)
+    try:
+        mcfg = from_dict(ModelConfig, meta["model"])
+        dcfg = from_dict(DiffusionConfig, meta["diffusion"])
+        pcfg = from_dict(PretrainConfig, meta["pretrain"])
+    except (KeyError, TypeError) as e:
+        raise PleInputError(f"{ck}/{step}: checkpoint meta is missing or has bad config fields ({e})") from None
+    trainer = make_pretrain(mcfg, dcfg, pcfg)
+    template = {"state": jax.eval_shape(trainer.init, jax.random.PRNGKey(0)), "normalizer": normalizer_template(meta)}
+    restored = ckpt.restore(mngr, step, template)
+    n = restored["normalizer"]
+    norm = Normalizer(n["a"], n["b"], n["quantiles"], meta["normalizer"]["kind"])
+    return Pretrained(trainer, restored["state"], norm, meta, step)

@@ -1,0 +1,223 @@
+"""`ple-jax`: pretrain, adapt, sample and demo from the command line (tyro: typed, nested configs,
+e.g. `--model.d-e 8 --pretrain.n-steps 100000`).
+
+Files:
+  dataset      D4RL-layout HDF5 (observations, actions, rewards, terminals, timeouts[, infos/qpos, infos/qvel])
+  run dir      <run>/checkpoints/<step>/ (Orbax; configs in its JSON meta) and <run>/metrics.jsonl
+  labels       JSON `ple_jax.labels/1` (data/labels.py): per user, query pairs of (episode, start) segments
+  PLE file     JSON `ple_jax.ple/1`: per user z_w, z_l [d_e] and the final inversion loss
+  plans        .npz with observations [U, n, H, S] (and actions [U, n, H, A]) in the dataset's units
+
+Bad input stops with one line `error: ...` naming the file or field, exit status 2, before any work.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Union
+
+import numpy as np
+import tyro
+
+from ple_jax.config import AdaptConfig, DiffusionConfig, ModelConfig, PretrainConfig, SampleConfig, to_dict
+from ple_jax.demo.run import DemoConfig
+from ple_jax.errors import PleInputError, require
+
+PLE_FORMAT = "ple_jax.ple/1"
+
+
+@dataclasses.dataclass(frozen=True)
+class Pretrain:
+    """Pretrain a PLE planner on a D4RL-layout HDF5 dataset (resumes when run_dir has checkpoints)."""
+
+    dataset: Path
+    run_dir: Path
+    model: ModelConfig = ModelConfig()
+    diffusion: DiffusionConfig = DiffusionConfig()
+    pretrain: PretrainConfig = PretrainConfig()
+    normalizer: str = "cdf"
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class Adapt:
+    """Preference inversion for every user of a label file, in one compiled call."""
+
+    checkpoint: Path
+    dataset: Path
+    labels: Path
+    out: Path
+    adapt: AdaptConfig = AdaptConfig()
+    max_users_per_call: int | None = None
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class Sample:
+    """Generate plans for users of a PLE file from start states of the dataset's episodes."""
+
+    checkpoint: Path
+    ple: Path
+    dataset: Path
+    out: Path
+    users: tuple[str, ...] = ()
+    n: int = 8
+    sample: SampleConfig = SampleConfig()
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class Demo:
+    """The embedded default task: HalfCheetah gaits, simulated users, adapted vs unadapted (make demo)."""
+
+    config: DemoConfig = DemoConfig()
+
+
+Command = Union[
+    Annotated[Pretrain, tyro.conf.subcommand("pretrain")],
+    Annotated[Adapt, tyro.conf.subcommand("adapt")],
+    Annotated[Sample, tyro.conf.subcommand("sample")],
+    Annotated[Demo, tyro.conf.subcommand("demo")],
+]
+
+
+def _load_dataset(path: Path, horizon: int):
+    from ple_jax.data.d4rl import load_d4rl
+
+    require(Path(path).is_file(), f"{path}: dataset file not found")
+    data, report = load_d4rl(path, horizon=horizon)
+    return data.episodes, report
+
+
+def run_pretrain(c: Pretrain) -> None:
+    import jax
+    from ple_jax.pretrain import fit, make_pretrain
+
+    trainer = make_pretrain(c.model, c.diffusion, c.pretrain)  # validates the configs first
+    episodes, report = _load_dataset(c.dataset, c.model.horizon)
+    print(f"{c.dataset}: {episodes.num_episodes} episodes ({report.num_short} shorter than horizon {c.model.horizon}, skipped)")
+    state, _ = fit(trainer, episodes, jax.random.PRNGKey(c.seed), run_dir=c.run_dir, normalizer_kind=c.normalizer, dataset_name=str(c.dataset))
+    print(f"pretrained to step {int(state.step)}: {c.run_dir}/checkpoints")
+
+
+def run_adapt(c: Adapt) -> None:
+    import jax
+    import jax.numpy as jnp
+    from ple_jax.adapt import adapt_users, make_adapt
+    from ple_jax.checkpoint import write_json_atomic
+    from ple_jax.data.labels import load_labels, to_winner_loser, validate_labels
+    from ple_jax.pretrain import load_pretrained, prepare_data
+
+    c.adapt.validate()
+    pre = load_pretrained(c.checkpoint)
+    mcfg = pre.trainer.model_cfg
+    users, horizon = load_labels(c.labels)
+    require(horizon == mcfg.horizon, f"{c.labels}: horizon {horizon} but the checkpoint's model.horizon is {mcfg.horizon}")
+    episodes, _ = _load_dataset(c.dataset, mcfg.horizon)
+    for name, lab in users.items():
+        validate_labels(lab, np.asarray(episodes.lengths), horizon, f"{c.labels} users.{name}")
+    names = list(users)
+    data = prepare_data(episodes, mcfg, pre.normalizer)
+    adapter = make_adapt(c.adapt, pre.trainer.planner, pre.trainer.schedule)
+    pairs = to_winner_loser([users[n] for n in names])
+    state, hist = adapt_users(adapter, pre.params, data.diffused, pairs, jnp.arange(len(names)), jax.random.PRNGKey(c.seed), c.max_users_per_call)
+    doc = {
+        "format": PLE_FORMAT,
+        "checkpoint": str(c.checkpoint),
+        "checkpoint_step": pre.step,
+        "labels": str(c.labels),
+        "adapt": to_dict(c.adapt),
+        "seed": c.seed,
+        "users": {
+            n: {"z_w": np.asarray(state.z_w[i]).tolist(), "z_l": np.asarray(state.z_l[i]).tolist(), "final_loss": float(hist[-1, i])}
+            for i, n in enumerate(names)
+        },
+    }
+    write_json_atomic(c.out, doc)
+    print(f"adapted {len(names)} users -> {c.out}")
+
+
+def load_ple(path: Path, d_e: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    require(Path(path).is_file(), f"{path}: PLE file not found")
+    try:
+        doc = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as e:
+        raise PleInputError(f"{path}: not valid JSON ({e})") from None
+    require(doc.get("format") == PLE_FORMAT, f"{path}: 'format' must be {PLE_FORMAT!r}")
+    out = {}
+    for name, u in doc.get("users", {}).items():
+        zw, zl = np.asarray(u.get("z_w"), np.float32), np.asarray(u.get("z_l"), np.float32)
+        require(zw.shape == (d_e,) and zl.shape == (d_e,), f"{path}: users.{name}: z_w, z_l must have d_e={d_e} numbers")
+        require(bool(np.isfinite(zw).all() and np.isfinite(zl).all()), f"{path}: users.{name}: z has NaN/inf")
+        out[name] = (zw, zl)
+    require(bool(out), f"{path}: no users")
+    return out
+
+
+def run_sample(c: Sample) -> None:
+    import jax
+    import jax.numpy as jnp
+    from ple_jax.diffusion import ple_guided_eps, sample
+    from ple_jax.pretrain import load_pretrained
+
+    c.sample.validate()
+    require(c.n > 0, f"--n must be > 0, got {c.n}")
+    pre = load_pretrained(c.checkpoint)
+    mcfg = pre.trainer.model_cfg
+    ples = load_ple(c.ple, mcfg.d_e)
+    names = list(c.users) or list(ples)
+    unknown = [n for n in names if n not in ples]
+    require(not unknown, f"{c.ple}: unknown users {unknown}; known: {sorted(ples)}")
+    episodes, _ = _load_dataset(c.dataset, mcfg.horizon)
+    rng = np.random.default_rng(c.seed)
+    starts = np.asarray(episodes.observations)[rng.integers(0, episodes.num_episodes, c.n), 0]  # [n, S]
+    s, d = mcfg.obs_dim, mcfg.transition_dim
+    norm = pre.normalizer
+    x = norm.slice(0, s).normalize(jnp.asarray(starts))
+    x_cond = jnp.concatenate([x, jnp.zeros((c.n, d - s))], -1) if d > s else x
+
+    @jax.jit
+    def plans(zw, zl, key):
+        eps = ple_guided_eps(pre.trainer.planner, pre.params, zw, zl, c.sample.u, c.sample.v)
+        return sample(eps, pre.trainer.schedule, c.sample, key, x_cond, mcfg.horizon, s, clip=norm.bounded)
+
+    obs, act = [], []
+    for i, n in enumerate(names):
+        zw, zl = (jnp.broadcast_to(jnp.asarray(z), (c.n, mcfg.d_e)) for z in ples[n])
+        p = plans(zw, zl, jax.random.fold_in(jax.random.PRNGKey(c.seed), i))
+        obs.append(np.asarray(norm.slice(0, s).unnormalize(p[..., :s])))
+        if mcfg.variant == "joint":
+            act.append(np.asarray(norm.slice(s, d).unnormalize(p[..., s:])))
+        else:
+            a = pre.trainer.planner.inverse(pre.params, p[:, :-1, :s], p[:, 1:, :s])
+            act.append(np.asarray(norm.slice(s, s + mcfg.act_dim).unnormalize(a)))
+    out = Path(c.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(out, users=np.asarray(names), observations=np.stack(obs), actions=np.stack(act), start_observations=starts)
+    print(f"{len(names)} users × {c.n} plans of {mcfg.horizon} steps -> {out}")
+
+
+def run_demo_cmd(c: Demo) -> None:
+    from ple_jax.demo.run import format_table, run_demo
+
+    results = run_demo(c.config)
+    print()
+    print(format_table(results))
+    print(f"\nresults: {c.config.out_dir}/results.json   plot: {c.config.out_dir}/demo.png   ({results['timings']['total_s']:.0f} s)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    cmd = tyro.cli(Command, args=argv, prog="ple-jax", description=__doc__.split("\n\n")[0])
+    try:
+        {Pretrain: run_pretrain, Adapt: run_adapt, Sample: run_sample, Demo: run_demo_cmd}[type(cmd)](cmd)
+    except PleInputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The embedded default task (`make demo`): HalfCheetah gaits and simulated users."""

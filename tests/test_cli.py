@@ -1,0 +1,82 @@
+"""The ple-jax CLI end to end on a toy HDF5 dataset, and its bad-input contract (exit 2, one clear line, nothing overwritten)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from ple_jax.cli import main
+from ple_jax.data.d4rl import save_d4rl
+from ple_jax.data.labels import PreferenceLabels, save_labels
+from ple_jax.data.toy import style_episodes
+
+MODEL = ["--model.obs-dim", "4", "--model.act-dim", "2", "--model.horizon", "8", "--model.dim", "16", "--model.dim-mults", "1", "2", "--model.d-e", "4"]
+PRE = ["--diffusion.n-steps", "20", "--pretrain.n-steps", "20", "--pretrain.chunk-size", "10", "--pretrain.checkpoint-every", "10", "--pretrain.batch-size", "8"]
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    ep, style = style_episodes(12, 24, 2, seed=0)
+    e = ep.num_episodes
+    save_d4rl(d / "toy.hdf5", ep, terminated=np.zeros(e, bool), timed_out=np.ones(e, bool))
+    lens = np.asarray(ep.lengths)
+    mk = lambda e1, e2: PreferenceLabels(np.array(e1), np.zeros(len(e1), np.int32), np.array(e2), np.array([l - 8 for l in lens[e2]]), np.ones(len(e1), np.float32))
+    save_labels(d / "labels.json", {"alice": mk([0, 2, 4], [1, 3, 5]), "bob": mk([1, 3], [0, 2])}, horizon=8)
+    assert main(["pretrain", "--dataset", str(d / "toy.hdf5"), "--run-dir", str(d / "run"), *MODEL, *PRE]) == 0
+    return d
+
+
+def test_pretrain_adapt_sample_round_trip(files):
+    d = files
+    assert main(["adapt", "--checkpoint", str(d / "run"), "--dataset", str(d / "toy.hdf5"), "--labels", str(d / "labels.json"),
+                 "--out", str(d / "ple.json"), "--adapt.n-steps", "10", "--adapt.chunk-size", "10", "--adapt.batch-size", "4"]) == 0
+    ple = json.loads((d / "ple.json").read_text())
+    assert ple["format"] == "ple_jax.ple/1" and ple["checkpoint_step"] == 20 and set(ple["users"]) == {"alice", "bob"}
+    assert all(len(u["z_w"]) == 4 and 0 <= min(u["z_w"]) and max(u["z_w"]) <= 1 for u in ple["users"].values())
+    assert main(["sample", "--checkpoint", str(d / "run"), "--dataset", str(d / "toy.hdf5"), "--ple", str(d / "ple.json"),
+                 "--out", str(d / "plans.npz"), "--n", "3", "--sample.n-steps", "4"]) == 0
+    plans = np.load(d / "plans.npz")
+    assert plans["observations"].shape == (2, 3, 8, 4) and plans["actions"].shape == (2, 3, 7, 2)
+    np.testing.assert_allclose(plans["observations"][:, :, 0], np.broadcast_to(plans["start_observations"], (2, 3, 4)), atol=1e-3)
+
+
+def bad(capsys, argv, pattern):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and len(err.strip().splitlines()) == 1, err
+    import re
+
+    assert re.search(pattern, err), err
+
+
+def test_bad_inputs_exit_2_with_one_clear_line(files, capsys, tmp_path):
+    d = files
+    base = ["adapt", "--checkpoint", str(d / "run"), "--dataset", str(d / "toy.hdf5"), "--out", str(tmp_path / "p.json")]
+    bad(capsys, base + ["--labels", str(tmp_path / "missing.json")], r"missing\.json: label file not found")
+    (tmp_path / "broken.json").write_text("{not json")
+    bad(capsys, base + ["--labels", str(tmp_path / "broken.json")], r"broken\.json: not valid JSON")
+    doc = json.loads((d / "labels.json").read_text())
+    doc["users"]["alice"][1]["episode_2"] = 99
+    (tmp_path / "oob.json").write_text(json.dumps(doc))
+    bad(capsys, base + ["--labels", str(tmp_path / "oob.json")], r"users\.alice.*pair 1: episode_2=99 does not exist \(dataset has 12 episodes\)")
+    doc = json.loads((d / "labels.json").read_text())
+    doc["horizon"] = 16
+    (tmp_path / "h.json").write_text(json.dumps(doc))
+    bad(capsys, base + ["--labels", str(tmp_path / "h.json")], r"horizon 16 but the checkpoint's model.horizon is 8")
+    bad(capsys, base + ["--labels", str(d / "labels.json"), "--adapt.lr", "-1"], r"adapt.lr must be > 0")
+    assert not (tmp_path / "p.json").exists()
+    bad(capsys, ["sample", "--checkpoint", str(d / "run"), "--dataset", str(d / "toy.hdf5"), "--ple", str(tmp_path / "none.json"),
+                 "--out", str(tmp_path / "x.npz"), "--sample.u", "-0.5"], r"sample.u must be >= 0")
+    bad(capsys, ["pretrain", "--dataset", str(tmp_path / "nope.hdf5"), "--run-dir", str(tmp_path / "r"), *MODEL, *PRE], r"nope\.hdf5: dataset file not found")
+    bad(capsys, ["pretrain", "--dataset", str(d / "toy.hdf5"), "--run-dir", str(tmp_path / "r"), *MODEL, "--model.d-e", "0", *PRE], r"model.d_e must be > 0")
+    bad(capsys, ["adapt", "--checkpoint", str(tmp_path / "nowhere"), "--dataset", str(d / "toy.hdf5"), "--labels", str(d / "labels.json"),
+                 "--out", str(tmp_path / "p.json")], r"nowhere.*no checkpoint directory")
+
+
+def test_resume_with_another_config_is_refused(files, capsys):
+    d = files
+    before = sorted(p.name for p in (d / "run" / "checkpoints").iterdir())
+    bad(capsys, ["pretrain", "--dataset", str(d / "toy.hdf5"), "--run-dir", str(d / "run"), *MODEL, "--model.d-e", "8", *PRE],
+        r"another config \(d_e: checkpoint 4 vs requested 8\)")
+    assert sorted(p.name for p in (d / "run" / "checkpoints").iterdir()) == before
