@@ -1,0 +1,48 @@
+"""Train SAC behaviour policies on one MJX task and keep a snapshot at every evaluation.
+
+    python experiments/train_behavior.py --task hopper --steps 2000000 --out runs/behavior/hopper
+    python experiments/train_behavior.py --task hopper --steps 3000000 --num-evals 31 --max-wall-s 400 --out ...
+    python experiments/train_behavior.py --task hopper --steps 600000 --num-evals 25 --num-envs 32 --batch-size 256 \
+        --grad-updates-per-step 16 --num-eval-envs 8 --max-wall-s 1500 --out ...      # a CPU-sized run
+
+Defaults are RECIPES[task] (ple_jax.behavior.config); the logic lives in ple_jax.behavior.train_behavior.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from ple_jax.behavior import RECIPES, train_behavior
+
+
+def _line(task: str, e: dict) -> str:
+    std = f" ± {e['eval_return_std']:.0f}" if e["eval_return_std"] is not None else ""
+    sps = f"  sps {e['sps']:.0f}" if e["sps"] is not None else ""
+    snap = f"  [{e['snapshot']}]" if e["snapshot"] else ""
+    return f"{task}  steps {e['env_steps']:>9d}  return {e['eval_return']:8.1f}{std}  len {e['eval_length']:6.1f}  wall {e['wall_s']:7.1f}s{sps}{snap}"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", required=True, choices=sorted(RECIPES))
+    p.add_argument("--out", required=True, help="new or empty directory for index.json and snapshots")
+    p.add_argument("--steps", type=int, help="env steps (num_timesteps); default: the recipe's")
+    p.add_argument("--num-evals", type=int, help="evaluations incl. the one before training; one snapshot each after it")
+    p.add_argument("--max-wall-s", type=float, help="stop at the last evaluation that fits this wall-clock budget")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--num-envs", type=int)
+    p.add_argument("--num-eval-envs", type=int)
+    p.add_argument("--batch-size", type=int)
+    p.add_argument("--grad-updates-per-step", type=int)
+    args = p.parse_args()
+    overrides = {"num_timesteps": args.steps, "num_evals": args.num_evals, "max_wall_s": args.max_wall_s, "seed": args.seed,
+                 "num_envs": args.num_envs, "num_eval_envs": args.num_eval_envs, "batch_size": args.batch_size,
+                 "grad_updates_per_step": args.grad_updates_per_step}
+    cfg = RECIPES[args.task].replace(**{k: v for k, v in overrides.items() if v is not None})
+    run = train_behavior(args.task, cfg, args.out, progress=lambda e: print(_line(args.task, e), flush=True))
+    print(json.dumps({"status": run.index["status"], "labels": run.index["labels"], "wall_s": run.index["wall_s"]}))
+
+
+if __name__ == "__main__":
+    main()

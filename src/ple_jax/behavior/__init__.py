@@ -1,0 +1,44 @@
+"""Behaviour policies for D4RL-style datasets: brax SAC on the MJX tasks, snapshots, loadable policies.
+
+    run = train_behavior("hopper", RECIPES["hopper"], out_dir, progress=print)   # train.py
+    policy = load_policy(out_dir, "medium", deterministic=False)                   # snapshots.py
+    action = jax.jit(policy)(obs, key)                                             # [..., O] -> [..., A]
+    stats = make_episode_returns(env, make_policy_fn(net, False), 16)(params, key) # rollout.py
+
+Modules: config (SACConfig, RECIPES, PolicyNetwork), train (train_behavior), snapshots (format, writer,
+loaders, make_policy_fn), rollout (episode returns on the device).
+"""
+
+from ple_jax.behavior.config import RECIPES, PolicyNetwork, SACConfig
+from ple_jax.behavior.rollout import EpisodeStats, make_episode_returns
+from ple_jax.behavior.snapshots import (
+    FORMAT,
+    Snapshot,
+    find_record,
+    label_snapshots,
+    load_policy,
+    load_snapshot,
+    make_policy_fn,
+    params_template,
+    read_index,
+)
+from ple_jax.behavior.train import BehaviorRun, train_behavior
+
+__all__ = [
+    "FORMAT",
+    "RECIPES",
+    "BehaviorRun",
+    "EpisodeStats",
+    "PolicyNetwork",
+    "SACConfig",
+    "Snapshot",
+    "find_record",
+    "label_snapshots",
+    "load_policy",
+    "load_snapshot",
+    "make_episode_returns",
+    "make_policy_fn",
+    "params_template",
+    "read_index",
+    "train_behavior",
+]

@@ -1,0 +1,158 @@
+"""ple_jax.behavior on CPU: SAC snapshots are written, reload into policies equal to brax's, and act.
+
+Training runs on brax's `fast` toy env (obs [2] = (position, velocity), action [1], reward = position;
+velocity grows by 0.02 per step where action > 0): the full train_behavior path (brax SAC, the
+checkpoint hook, snapshot files, labels) at a few seconds of compile. MJX tasks cost ~25 s per compiled
+step program here; the committed hopper policies are checked in test_committed_policies.py.
+"""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax import envs
+
+from ple_jax.behavior import (
+    FORMAT,
+    PolicyNetwork,
+    SACConfig,
+    find_record,
+    label_snapshots,
+    load_policy,
+    load_snapshot,
+    make_episode_returns,
+    make_policy_fn,
+    read_index,
+    train_behavior,
+)
+from ple_jax.behavior.snapshots import SnapshotWriter, sac_networks_for
+from ple_jax.errors import PleInputError
+
+TINY = SACConfig(
+    num_timesteps=64, num_evals=3, num_envs=4, num_eval_envs=4, batch_size=8, grad_updates_per_step=2,
+    min_replay_size=8, max_replay_size=256, episode_length=16, hidden_layer_sizes=(8,), seed=0,
+)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("behavior") / "fast"
+    seen = []
+    result = train_behavior(envs.get_environment("fast"), TINY, out, task="fast", progress=seen.append)
+    return result, seen
+
+
+def test_snapshots_and_index_are_written(run):
+    result, seen = run
+    index = read_index(result.directory)
+    assert index == json.loads((result.directory / "index.json").read_text()) == result.index
+    assert index["format"] == FORMAT and index["status"] == "done" and index["task"] == "fast"
+    assert index["network"] == {"obs_size": 2, "action_size": 1, "hidden_layer_sizes": [8], "normalize_observations": True,
+                                "distribution": "tanh_normal"}
+    # brax evaluates before training and num_evals - 1 times after; the first of the two epochs
+    # includes the 8-step prefill (2 actor steps of 4 envs) and rounds up to whole actor steps
+    steps = [e["env_steps"] for e in index["curve"]]
+    assert steps[0] == 0 and steps[-1] >= TINY.num_timesteps and len(steps) == TINY.num_evals
+    assert [e["env_steps"] for e in seen] == steps and seen[0]["snapshot"] is None
+    names = [r["name"] for r in index["snapshots"]]
+    assert names == [f"step_{s:09d}" for s in steps[1:]] == [e["snapshot"] for e in seen[1:]]
+    for r in index["snapshots"]:
+        f = result.directory / r["file"]
+        assert f.is_file() and 0 < f.stat().st_size < 2000  # 8-unit policy: a few hundred bytes
+        assert np.isfinite(r["eval_return"]) and r["eval_length"] == 16.0  # fast never terminates
+    assert index["labels"] == label_snapshots(index["snapshots"], TINY.medium_fraction)
+    assert not (result.directory / ".brax_checkpoints").exists()
+
+
+def test_final_snapshot_equals_brax_params_and_brax_policy(run):
+    result, _ = run
+    snap = load_snapshot(result.directory, "final")
+    same = jax.tree.map(lambda a, b: np.array_equal(np.asarray(a), np.asarray(b)), tuple(snap.params), tuple(result.params))
+    assert all(jax.tree.leaves(same))
+    obs = jnp.array([[0.0, 0.0], [0.3, 0.1], [-1.0, 2.0]])
+    key = jax.random.PRNGKey(1)
+    from brax.training.agents.sac import networks as sac_networks
+
+    brax_policy = sac_networks.make_inference_fn(sac_networks_for(snap.network))
+    for deterministic in (True, False):
+        ours = load_policy(result.directory, "final", deterministic=deterministic)
+        want, _ = brax_policy(result.params, deterministic=deterministic)(obs, key)
+        np.testing.assert_allclose(np.asarray(ours(obs, key)), np.asarray(want), rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(jax.jit(ours)(obs, key)), np.asarray(want), rtol=1e-5, atol=1e-6)
+
+
+def test_policies_act(run):
+    result, _ = run
+    obs = jnp.zeros((5, 2))
+    det = jax.jit(load_policy(result.directory, "expert", deterministic=True))
+    sto = jax.jit(load_policy(result.directory, "expert", deterministic=False))
+    a0, a1 = det(obs, jax.random.PRNGKey(0)), det(obs, jax.random.PRNGKey(1))
+    assert a0.shape == (5, 1) and bool(jnp.all(jnp.abs(a0) <= 1.0))
+    np.testing.assert_array_equal(np.asarray(a0), np.asarray(a1))  # deterministic ignores the key
+    s0, s0b, s1 = sto(obs, jax.random.PRNGKey(0)), sto(obs, jax.random.PRNGKey(0)), sto(obs, jax.random.PRNGKey(1))
+    np.testing.assert_array_equal(np.asarray(s0), np.asarray(s0b))
+    assert not np.allclose(np.asarray(s0), np.asarray(s1)) and bool(jnp.all(jnp.abs(s0) <= 1.0))
+    assert det(jnp.zeros((2,)), jax.random.PRNGKey(0)).shape == (1,)  # unbatched obs [O] -> [A]
+    # and it runs in the env: a full episode of the deterministic expert, returns finite
+    snap = load_snapshot(result.directory, "expert")
+    stats = jax.jit(make_episode_returns(envs.get_environment("fast"), make_policy_fn(snap.network, True), 3, 16))(
+        snap.params, jax.random.PRNGKey(0))
+    assert stats.returns.shape == (3,) and bool(jnp.all(jnp.isfinite(stats.returns)))
+    np.testing.assert_array_equal(np.asarray(stats.lengths), [16, 16, 16])
+
+
+def test_snapshots_found_by_label_name_and_steps(run):
+    result, _ = run
+    index = read_index(result.directory)
+    final = index["snapshots"][-1]
+    assert find_record(index, "final") == find_record(index, final["name"]) == find_record(index, final["env_steps"]) == final
+    with pytest.raises(PleInputError, match="no snapshot 'nope'"):
+        find_record(index, "nope")
+
+
+def test_rollout_returns_known_answer():
+    # action +1 every step: velocity 0.02 t, position 0.0004 t(t+1)/2; return over L steps 0.0002 L(L+1)(L+2)/3
+    net = PolicyNetwork(obs_size=2, action_size=1)
+    push = lambda params, obs, key: jnp.ones(obs.shape[:-1] + (1,))
+    idle = lambda params, obs, key: -jnp.ones(obs.shape[:-1] + (1,))
+    env = envs.get_environment("fast")
+    for L in (5, 12):
+        stats = make_episode_returns(env, push, 2, L)(None, jax.random.PRNGKey(0))
+        np.testing.assert_allclose(np.asarray(stats.returns), [0.0002 * L * (L + 1) * (L + 2) / 3] * 2, rtol=1e-5)
+        np.testing.assert_array_equal(np.asarray(stats.lengths), [L, L])
+    np.testing.assert_array_equal(np.asarray(make_episode_returns(env, idle, 2, 5)(None, jax.random.PRNGKey(0)).returns), [0, 0])
+    assert net.to_json()["hidden_layer_sizes"] == [256, 256]
+
+
+def test_labels_known_answer():
+    recs = [{"name": f"s{i}", "eval_return": r} for i, r in enumerate([10.0, 300.0, 900.0, 2400.0, 3000.0, 2800.0])]
+    # best 3000 (s4); medium: closest to 1000 among s0..s4 is 900 (s2); final s5
+    assert label_snapshots(recs, 1 / 3) == {"expert": "s4", "medium": "s2", "final": "s5"}
+    assert label_snapshots(recs, 0.8) == {"expert": "s4", "medium": "s3", "final": "s5"}
+    assert label_snapshots([], 1 / 3) == {}
+
+
+def test_bad_directories_are_refused(run, tmp_path):
+    result, _ = run
+    with pytest.raises(PleInputError, match="no index.json"):
+        read_index(tmp_path)
+    with pytest.raises(PleInputError, match="already holds index.json"):
+        SnapshotWriter(result.directory, PolicyNetwork(2, 1), {}, 1 / 3)
+    # a damaged snapshot file is reported with its path, not as a msgpack traceback
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    index = read_index(result.directory)
+    (broken / "index.json").write_text(json.dumps(index))
+    for r in index["snapshots"]:
+        (broken / r["file"]).write_bytes(b"\x00not msgpack")
+    with pytest.raises(PleInputError, match="not a policy snapshot"):
+        load_snapshot(broken, "final")
+    # a snapshot of another network shape is refused
+    other = dict(index, network=dict(index["network"], hidden_layer_sizes=[4]))
+    (broken / "index.json").write_text(json.dumps(other))
+    for r in index["snapshots"]:
+        (broken / r["file"]).write_bytes((result.directory / r["file"]).read_bytes())
+    with pytest.raises(PleInputError, match="shapes differ"):
+        load_snapshot(broken, "final")
