@@ -1,6 +1,7 @@
-"""`ple-jax demo`: the whole method on the embedded gait task, on a laptop CPU.
+"""`ple-jax demo`: the whole method on an embedded task, on a laptop CPU.
 
-dataset (demo/gaits.py, cached HDF5) → pretrain (pretrain/) → simulated users label query pairs
+Tasks: 'pointmass' (default; demo/pointmass.py) and 'halfcheetah-gaits' (demo/gaits.py).
+dataset (controller family rolled out in MJX, cached HDF5) → pretrain (pretrain/) → simulated users label query pairs
 (data/teacher.py, data/users.py) → adapt every user in one call (adapt/) → receding-horizon rollouts
 of unadapted and adapted planners in MJX (evaluate/) → table, results JSON and plot under out_dir.
 """
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from typing import Literal
 import time
 from pathlib import Path
 
@@ -22,34 +24,52 @@ from ple_jax.config import AdaptConfig, DiffusionConfig, ModelConfig, PretrainCo
 from ple_jax.data.labels import save_labels, to_winner_loser
 from ple_jax.data.teacher import sample_query_pairs
 from ple_jax.data.users import label_pairs, per_user_labels, utility
-from ple_jax.demo import gaits
-from ple_jax.envs import make_env
+from ple_jax.demo import common, gaits, pointmass
 from ple_jax.evaluate import make_rollout, ple_plan_fn, unadapted_weights
 from ple_jax.pretrain import fit, make_pretrain, prepare_data
 
 
+TASKS = {t.name: t for t in (pointmass.TASK, gaits.TASK)}
+
+
 @dataclasses.dataclass(frozen=True)
 class DemoConfig:
-    """Everything `make demo` runs; defaults finish in under 10 minutes on 2 CPU cores."""
+    """Everything `make demo` runs; defaults finish in a few minutes on 2 CPU cores.
+
+    task 'halfcheetah-gaits' is the harder, slower alternative; its measured outcome is in the README.
+    """
 
     out_dir: str = "runs/demo"
+    task: Literal["pointmass", "halfcheetah-gaits"] = "pointmass"
     seed: int = 0
     episodes_per_family: int = 8
-    episode_length: int = 200
-    n_queries: int = 60
+    episode_length: int = 60
+    n_queries: int = 40
     temperature: float = 0.1
     eval_episodes: int = 4
-    eval_steps: int = 100
-    replan_every: int = 4
-    # joint variant: the gaits are open-loop action patterns, which a plan's own actions reproduce;
-    # the states-only variant's inverse dynamics, trained on 10k steps, kept the cheetah nearly still
-    # (measured: mean forward velocity ≈ 0 in closed loop for every user)
-    model: ModelConfig = ModelConfig(obs_dim=17, act_dim=6, horizon=16, dim=32, dim_mults=(1, 2, 4), d_e=8, variant="joint")
-    diffusion: DiffusionConfig = DiffusionConfig(n_steps=50)
-    pretrain: PretrainConfig = PretrainConfig(n_steps=3000, batch_size=64, chunk_size=100, checkpoint_every=500, lr=1e-3, ema_start=1000)
-    adapt: AdaptConfig = AdaptConfig(n_steps=400, batch_size=16, chunk_size=100, lr=3e-2)
-    sample: SampleConfig = SampleConfig(n_steps=10, u=0.02, v=1.5)
+    eval_steps: int = 40
+    replan_every: int = 2
+    model: ModelConfig = ModelConfig(obs_dim=4, act_dim=2, horizon=8, dim=32, dim_mults=(1, 2), d_e=8)
+    diffusion: DiffusionConfig = DiffusionConfig(n_steps=20)
+    pretrain: PretrainConfig = PretrainConfig(n_steps=2000, batch_size=64, chunk_size=100, checkpoint_every=500, lr=1e-3, ema_start=500)
+    adapt: AdaptConfig = AdaptConfig(n_steps=300, batch_size=16, chunk_size=100, lr=2e-2)
+    sample: SampleConfig = SampleConfig(n_steps=10, u=0.02, v=1.0)
     progress: bool = True
+
+
+HALFCHEETAH = DemoConfig(
+    task="halfcheetah-gaits",
+    episode_length=200,
+    n_queries=60,
+    eval_steps=100,
+    replan_every=4,
+    # joint variant: the states-only variant's inverse dynamics kept the cheetah nearly still in closed loop
+    model=ModelConfig(obs_dim=17, act_dim=6, horizon=16, dim=32, dim_mults=(1, 2, 4), d_e=8, variant="joint"),
+    diffusion=DiffusionConfig(n_steps=50),
+    pretrain=PretrainConfig(n_steps=3000, batch_size=64, chunk_size=100, checkpoint_every=500, lr=1e-3, ema_start=500),
+    adapt=AdaptConfig(n_steps=400, batch_size=16, chunk_size=100, lr=3e-2),
+    sample=SampleConfig(n_steps=10, u=0.02, v=1.5),
+)
 
 
 def run_demo(cfg: DemoConfig) -> dict:
@@ -64,19 +84,20 @@ def run_demo(cfg: DemoConfig) -> dict:
         if cfg.progress:
             print(f"[{time.time() - t0:6.1f}s] {msg}", flush=True)
 
-    log("gait dataset (HalfCheetah on MJX, cached)")
-    episodes, family = gaits.load_or_generate(out / "cache", cfg.seed, cfg.episodes_per_family, cfg.episode_length)
+    task = TASKS[cfg.task]
+    log(f"{task.name} dataset ({len(task.families)} controller families on MJX, cached)")
+    episodes, family = common.load_or_generate(task, out / "cache", cfg.seed, cfg.episodes_per_family, cfg.episode_length)
     timings["dataset_s"] = time.time() - t0
 
     log(f"pretraining on {episodes.num_episodes} episodes × {episodes.max_length} steps")
     trainer = make_pretrain(cfg.model, cfg.diffusion, cfg.pretrain)
-    state, norm = fit(trainer, episodes, k_pre, run_dir=out / "pretrain", dataset_name="halfcheetah-gaits", progress=cfg.progress)
+    state, norm = fit(trainer, episodes, k_pre, run_dir=out / "pretrain", dataset_name=task.name, progress=cfg.progress)
     params = state.ema_params
     timings["pretrain_s"] = time.time() - t0 - sum(timings.values())
 
-    names, users = gaits.make_users(cfg.temperature)
+    names, users = common.make_users(task, cfg.temperature)
     h = cfg.model.horizon
-    features = gaits.feature_scaler(episodes, h)
+    features = common.feature_scaler(task, episodes, h)
     pairs = sample_query_pairs(k_pairs, episodes.lengths, cfg.n_queries, h)
     labels = label_pairs(k_label, users, episodes.observations, episodes.actions, pairs, h, features)
     per_user = per_user_labels(pairs, labels)
@@ -89,7 +110,7 @@ def run_demo(cfg: DemoConfig) -> dict:
     timings["adapt_s"] = time.time() - t0 - sum(timings.values())
 
     log(f"rollouts: {len(names)} users × {cfg.eval_episodes} episodes × {cfg.eval_steps} steps, adapted and unadapted")
-    env = make_env("halfcheetah")
+    env = task.make_env()
     u_n, e_n = len(names), cfg.eval_episodes
     rows = 2 * u_n * e_n  # [unadapted | adapted] × users × episodes
     z_w = jnp.tile(jnp.repeat(z.z_w, e_n, 0), (2, 1))
@@ -106,7 +127,7 @@ def run_demo(cfg: DemoConfig) -> dict:
     phi = features(jnp.swapaxes(result.obs, 0, 1), jnp.swapaxes(result.actions, 0, 1))  # [rows, F]
     util = jax.vmap(utility)(jax.tree_util.tree_map(lambda x: jnp.tile(jnp.repeat(x, e_n, 0), (2,) + (1,) * (x.ndim - 1)), users), phi)
     util = np.asarray(util).reshape(2, u_n, e_n)
-    raw = np.asarray(gaits.raw_features(jnp.swapaxes(result.obs, 0, 1), jnp.swapaxes(result.actions, 0, 1))).reshape(2, u_n, e_n, -1)
+    raw = np.asarray(task.raw_features(jnp.swapaxes(result.obs, 0, 1), jnp.swapaxes(result.actions, 0, 1))).reshape(2, u_n, e_n, -1)
     returns = np.asarray(result.rewards.sum(0)).reshape(2, u_n, e_n)
     table = []
     for i, name in enumerate(names):
@@ -114,15 +135,14 @@ def run_demo(cfg: DemoConfig) -> dict:
         table.append(
             {
                 "user": name,
-                "criterion": gaits.USERS[name][1],
+                "criterion": task.users[name][1],
                 "unadapted": float(util[0, i].mean()),
                 "unadapted_se": se(util[0, i]),
                 "adapted": float(util[1, i].mean()),
                 "adapted_se": se(util[1, i]),
                 "adapted_ahead": bool(util[1, i].mean() > util[0, i].mean()),
-                "label_agreement_with_utility": None,
-                "unadapted_features": dict(zip(gaits.FEATURES, raw[0, i].mean(0).tolist())),
-                "adapted_features": dict(zip(gaits.FEATURES, raw[1, i].mean(0).tolist())),
+                "unadapted_features": dict(zip(task.features, raw[0, i].mean(0).tolist())),
+                "adapted_features": dict(zip(task.features, raw[1, i].mean(0).tolist())),
                 "unadapted_return": float(returns[0, i].mean()),
                 "adapted_return": float(returns[1, i].mean()),
             }
@@ -130,7 +150,7 @@ def run_demo(cfg: DemoConfig) -> dict:
     timings["total_s"] = time.time() - t0
     results = {
         "format": "ple_jax.demo/1",
-        "task": "halfcheetah-gaits",
+        "task": task.name,
         "users_ahead": int(sum(r["adapted_ahead"] for r in table)),
         "num_users": u_n,
         "table": table,
@@ -177,7 +197,7 @@ def plot(results: dict, path: Path) -> None:
     ax.set_ylabel("user's own utility (std. units)")
     ax.axhline(0, color="k", lw=0.5)
     ax.legend(fontsize=8)
-    ax.set_title(f"halfcheetah gaits: adapted ahead for {results['users_ahead']}/{results['num_users']} users", fontsize=9)
+    ax.set_title(f"{results['task']}: adapted ahead for {results['users_ahead']}/{results['num_users']} users", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
