@@ -177,5 +177,5 @@ class LocomotionEnv(Env):
             obs=observation(self.task, data.qpos, data.qvel),
             reward=reward.astype(data.qpos.dtype),
             done=terminated.astype(data.qpos.dtype),
-            metrics=metrics,
+            metrics={**state.metrics, **metrics},  # keep keys that outer wrappers (brax EvalWrapper) added
         )
