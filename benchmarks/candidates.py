@@ -5,6 +5,10 @@ context manager that swaps them into ple_jax.models.unet so whole-model benchmar
   Conv1d (hybrid)      lax.conv_general_dilated when H >= k (XLA:CPU's fast path: ~2x faster than
                        im2col there, benchmarks/conv_cpu.py); the library's im2col einsum when H < k
                        (where XLA:CPU's conv is 25-40x slower)
+  im2col_vjp           the library's im2col einsum with a hand-written backward (custom_vjp): ∂x is
+                       the same im2col einsum on the cotangent with the flipped kernel
+  toeplitz (H < k)     y = x · T with T the banded [H, H] Toeplitz expansion of w: H·H instead of H·k
+                       taps and no pads or slices (used only where H < k)
   ConvTranspose1d      polyphase: the two output phases of the k = 4, stride-2 transposed conv are
                        2-tap convs of x, done as one einsum on [x_s, x_{s+1}] windows: no zero
                        insertion, half the multiply-adds of layers.ConvTranspose1d
@@ -15,6 +19,7 @@ from __future__ import annotations
 import contextlib
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
@@ -49,7 +54,40 @@ def toeplitz_same(x, w, stride: int = 1):
     return jnp.einsum("bsc,tscf->btf", x, t)
 
 
-FORMS = {"lax": conv_same, "im2col": im2col_same, "toeplitz": toeplitz_same}
+def _im2col_fwd_math(x, w, pl, pr):
+    return jnp.einsum("bhkc,kcf->bhf", layers._windows(x, w.shape[0], pl, pr), w)
+
+
+@jax.custom_vjp
+def im2col_vjp_same(x, w):
+    """im2col einsum (stride 1) whose backward is written out instead of autodiffed: ∂x is the same
+    im2col einsum on the cotangent with the flipped, transposed kernel (one window stack and one dot,
+    instead of k pads and adds), ∂w one dot of the windows with the cotangent."""
+    k = w.shape[0]
+    return _im2col_fwd_math(x, w, (k - 1) // 2, k // 2)
+
+
+def _vjp_fwd(x, w):
+    return im2col_vjp_same(x, w), (x, w)
+
+
+def _vjp_bwd(res, g):
+    x, w = res
+    k = w.shape[0]
+    pl, pr = (k - 1) // 2, k // 2
+    dx = _im2col_fwd_math(g, jnp.swapaxes(w[::-1], 1, 2), pr, pl)
+    dw = jnp.einsum("bhkc,bhf->kcf", layers._windows(x, k, pl, pr), g)
+    return dx, dw
+
+
+im2col_vjp_same.defvjp(_vjp_fwd, _vjp_bwd)
+
+
+def im2col_vjp_or_autodiff(x, w, stride: int = 1):
+    return im2col_vjp_same(x, w) if stride == 1 else im2col_same(x, w, stride)
+
+
+FORMS = {"lax": conv_same, "im2col": im2col_same, "toeplitz": toeplitz_same, "im2col_vjp": im2col_vjp_or_autodiff}
 
 
 def make_conv1d(small: str, large: str = "lax"):
@@ -120,6 +158,8 @@ LAYER_SETS = {  # name -> (Conv1d class, ConvTranspose1d class)
     "hybrid_toeplitz+lax_up": (make_conv1d("toeplitz"), LaxConvTranspose1d),
     "hybrid_toeplitz+polyphase_up": (make_conv1d("toeplitz"), ConvTranspose1d),
     "toeplitz_small": (make_conv1d("toeplitz", "im2col"), layers.ConvTranspose1d),
+    "im2col_vjp": (make_conv1d("im2col_vjp", "im2col_vjp"), layers.ConvTranspose1d),
+    "im2col_vjp+toeplitz_small+polyphase_up": (make_conv1d("toeplitz", "im2col_vjp"), ConvTranspose1d),
     "toeplitz_small+polyphase_up": (make_conv1d("toeplitz", "im2col"), ConvTranspose1d),
 }
 
