@@ -32,7 +32,7 @@ from ple_jax.adapt.inversion import make_adapt
 from ple_jax.config import AdaptConfig, ModelConfig
 from ple_jax.models.planner import Planner
 
-DEFAULT_SETS = "library,toeplitz_small,polyphase_up,toeplitz_small+polyphase_up,hybrid_conv+lax_up"
+DEFAULT_SETS = "library,im2col_vjp,toeplitz_small,polyphase_up,toeplitz_small+polyphase_up,im2col_vjp+toeplitz_small+polyphase_up,hybrid_conv+lax_up"
 
 
 def with_ratios(res: dict, rate_key: str) -> dict:

@@ -23,7 +23,7 @@ if __package__ in (None, ""):
 
 from benchmarks.common import BENCH_DIR, QUICK_RESULTS, REPO, RESULTS, command_line, machine_facts
 
-SCRIPTS = ["adapt_cpu", "pretrain_cpu", "sampling_cpu", "conv_cpu"]
+SCRIPTS = ["adapt_cpu", "pretrain_cpu", "sampling_cpu", "conv_cpu", "compile_cache_cpu"]
 OPTIONAL = ["layers_cpu"]
 
 
@@ -54,6 +54,10 @@ def summary_rows(name: str, doc: dict) -> list[tuple[str, str]]:
             rows.append((f"conv {r['shape_in']}->{r['features']} k={r['kernel']}",
                          f"nn.Conv {r['flax_nn_conv']['forward']['ms']:.3f} ms, im2col {r['im2col_conv1d']['forward']['ms']:.3f} ms "
                          f"(fwd x{s['forward']:.1f}, dx x{s['grad_x']:.1f}, dx+dw x{s['grad_x_w']:.1f})"))
+    elif name == "compile_cache_cpu":
+        for k in ("no_cache", "cold_cache", "warm_cache"):
+            t = doc[k]
+            rows.append((f"adapt compile, {k.replace('_', ' ')} [{doc['model']}]", f"{t['total_s']:.1f} s (lower {t['lower_s']:.1f} + XLA {t['compile_s']:.1f})"))
     elif name == "layers_cpu":
         for part in ("adapt_fold", "pretrain"):
             for v, r in doc.get(part, {}).get("variants", {}).items():
