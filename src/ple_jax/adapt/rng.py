@@ -5,9 +5,13 @@ instance, and XLA:CPU compiles a threefry instance slowly (measured on the proje
 3.5 s for one `jax.random.normal`, 2.7 s for `categorical`; the old adapt step made eight such draws,
 about 26 s of its ~65 s compile). Here every draw of a row's step is a slice of one bits vector,
 turned into numbers by cheap elementwise maps:
-  uniform  p = (m + 0.5) / 2^24 with m the top 24 bits, in (0, 1) open
+  uniform  p = (m + 0.5) / 2^23 with m the top 23 bits, in (0, 1) open: m + 0.5 < 2^23 is exact in
+           float32 (24 significant bits), so p ≤ 1 − 2^-24 < 1. With 24 bits, m = 2^24 − 1 rounded
+           to p = 1.0 and the normal map gave +inf once every 2^24 draws: one noise element in
+           ~17 M, i.e. every few Adam steps at 64 users × 64 pairs (the non-finite z of the H100
+           benchmark at U ≥ 64).
   normal   √2 · erfinv(2p − 1)          (the inverse-CDF map jax.random.normal also uses)
-  index    ⌊p · n⌋ ∈ {0 … n−1}          (bias ≤ n / 2^24, far below Monte-Carlo noise)
+  index    ⌊p · n⌋ ∈ {0 … n−1}          (bias ≤ n / 2^23, far below Monte-Carlo noise)
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ def bits(key: PRNGKey, n: int) -> Array:
 
 def to_uniform(b: Array) -> Array:
     """uint32 words -> float32 in the open interval (0, 1)."""
-    return ((b >> 8).astype(jnp.float32) + 0.5) * (1.0 / (1 << 24))
+    return ((b >> 9).astype(jnp.float32) + 0.5) * (1.0 / (1 << 23))
 
 
 def to_normal(b: Array) -> Array:
