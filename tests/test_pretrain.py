@@ -36,6 +36,21 @@ def test_resume_equals_uninterrupted(toy, tiny_model_cfg, tiny_diffusion_cfg, tm
     assert steps == [10, 20, 30, 40]
 
 
+def test_time_budget_stops_at_a_chunk_with_a_checkpoint_and_resumes(toy, tiny_model_cfg, tiny_diffusion_cfg, tmp_path):
+    from ple_jax import checkpoint as ckpt
+
+    tr = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, CFG.replace(checkpoint_every=40))  # no scheduled save before 40
+    key = jax.random.PRNGKey(7)
+    cut, _ = fit(tr, toy, key, run_dir=tmp_path / "cut", progress=False, time_budget_s=1e-9)
+    assert int(cut.step) == 10  # the first chunk boundary
+    assert ckpt.manager(tmp_path / "cut" / "checkpoints", create=False).latest_step() == 10  # saved off-schedule
+    resumed, _ = fit(tr, toy, key, run_dir=tmp_path / "cut", progress=False)
+    full, _ = fit(tr, toy, key, run_dir=tmp_path / "full", progress=False)
+    assert int(resumed.step) == 40
+    for a, b in zip(leaves(full), leaves(resumed)):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_loss_decreases_and_ema_lags(toy, tiny_model_cfg, tiny_diffusion_cfg, tmp_path):
     cfg = CFG.replace(n_steps=200, checkpoint_every=200, chunk_size=50)
     tr = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, cfg)

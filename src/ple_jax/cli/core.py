@@ -28,6 +28,8 @@ class Pretrain:
     pretrain: PretrainConfig = PretrainConfig()
     normalizer: str = "cdf"
     seed: int = 0
+    max_minutes: float | None = None
+    """stop at the next chunk after this much wall time, with a checkpoint; rerun to continue"""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,8 +77,10 @@ def run_pretrain(c: Pretrain) -> None:
     trainer = make_pretrain(c.model, c.diffusion, c.pretrain)  # validates the configs first
     episodes, report = _load_dataset(c.dataset, c.model.horizon)
     print(f"{c.dataset}: {episodes.num_episodes} episodes ({report.num_short} shorter than horizon {c.model.horizon}, skipped)")
-    state, _ = fit(trainer, episodes, jax.random.PRNGKey(c.seed), run_dir=c.run_dir, normalizer_kind=c.normalizer, dataset_name=str(c.dataset))
-    print(f"pretrained to step {int(state.step)}: {c.run_dir}/checkpoints")
+    budget = None if c.max_minutes is None else 60.0 * c.max_minutes
+    state, _ = fit(trainer, episodes, jax.random.PRNGKey(c.seed), run_dir=c.run_dir, normalizer_kind=c.normalizer,
+                   dataset_name=str(c.dataset), time_budget_s=budget)
+    print(f"pretrained to step {int(state.step)} of {c.pretrain.n_steps}: {c.run_dir}/checkpoints")
 
 
 def run_adapt(c: Adapt) -> None:

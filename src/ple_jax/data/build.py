@@ -71,7 +71,9 @@ BUILDER_VERSION = "ple_jax.data.build/1"
 TASKS = ("hopper", "walker2d", "halfcheetah")
 KINDS = ("random", "medium", "medium-replay", "medium-expert", "expert")
 DATASETS = tuple(f"{t}-{k}" for t in TASKS for k in KINDS)
-DEFAULT_POLICY_ROOT = Path("experiments/behavior_policies")
+_CHECKOUT_POLICIES = Path(__file__).resolve().parents[3] / "experiments" / "behavior_policies"
+# the committed policies of a source checkout (an editable install), else ./experiments/... of the CWD
+DEFAULT_POLICY_ROOT = _CHECKOUT_POLICIES if _CHECKOUT_POLICIES.is_dir() else Path("experiments/behavior_policies")
 
 # D4RL v2 sizes (transitions) and episode counts (TFDS catalog d4rl_mujoco_<task>/v2-<kind>, train split).
 D4RL_TRANSITIONS = {

@@ -14,6 +14,7 @@ import functools
 import json
 import math
 import os
+import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -246,12 +247,17 @@ def fit(
     dataset_name: str = "dataset",
     progress: bool = True,
     stop_after_chunks: int | None = None,
+    time_budget_s: float | None = None,
 ) -> tuple[TrainState, Normalizer]:
     """Train to `cfg.n_steps`, resuming from the latest checkpoint under run_dir if there is one.
 
     Host loop, not jittable. Writes <run_dir>/checkpoints (Orbax) and <run_dir>/metrics.jsonl.
     `stop_after_chunks` ends early (used by tests to simulate an interrupted run).
+    `time_budget_s`: stop at the first chunk boundary after this many wall seconds (counted from the
+    call), saving a checkpoint there; the same call again continues (a GPU lease, a cluster slot).
     """
+    t_start = time.perf_counter()
+    require(time_budget_s is None or time_budget_s > 0, f"time budget must be > 0 seconds, got {time_budget_s}")
     cfg = trainer.cfg
     facts = check_dataset(episodes, trainer.model_cfg, dataset_name)
     facts["name"] = dataset_name
@@ -314,8 +320,13 @@ def fit(
             if log is not None:
                 log.write(json.dumps({"step": step, **metrics}) + "\n")
                 log.flush()
-            if mngr is not None and (step % cfg.checkpoint_every == 0 or step >= cfg.n_steps):
+            out_of_time = time_budget_s is not None and time.perf_counter() - t_start > time_budget_s and step < cfg.n_steps
+            if mngr is not None and (step % cfg.checkpoint_every == 0 or step >= cfg.n_steps or out_of_time):
                 ckpt.save(mngr, step, {"state": state, "normalizer": normalizer_payload(normalizer)}, meta)
+            if out_of_time:
+                print(f"pretrain: time budget of {time_budget_s:.0f} s spent at step {step} of {cfg.n_steps}"
+                      + (f"; checkpoint saved, run again to continue" if mngr is not None else ""), flush=True)
+                break
     finally:
         bar.close()
         if log is not None:
