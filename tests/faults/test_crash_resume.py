@@ -6,11 +6,15 @@ What makes a partial file impossible to read as complete:
   half-written by the kill is ignored and overwritten on resume.
 - metrics.jsonl: lines past the restored step (and a line cut by the kill) are dropped on resume.
 - JSON outputs (PLE files, labels, results): temp file + os.replace (ple_jax.checkpoint.write_json_atomic).
+- datasets: every part is its own finished file under <out>.partial/ (temp + rename, identity checked on
+  reuse); the final file is assembled in that folder and renamed onto <out> (ple_jax.data.build).
 """
 
 from __future__ import annotations
 
+import hashlib
 import random
+from pathlib import Path
 
 from ple_jax.cli import main
 from ple_jax.pretrain import load_pretrained
@@ -67,3 +71,29 @@ def test_adapt_of_many_users_killed_resumes_to_the_uninterrupted_result(toy_file
     run_to_end(cli("adapt", *common, "--out", str(out)))
     assert out.read_bytes() == (tmp_path / "ref.json").read_bytes()
     assert not partial.exists()
+
+
+SMOKE_POLICIES = Path(__file__).resolve().parents[2] / "experiments" / "behavior_policies" / "hopper_cpu_smoke"
+BUILD = ["--policies", str(SMOKE_POLICIES), "--size", "3000", "--num-envs", "4", "--chunk-steps", "40", "--episode-length", "80",
+         "--no-progress"]
+
+
+def test_dataset_build_killed_at_random_points_resumes_to_the_same_bytes(tmp_path):
+    ref = tmp_path / "ref.hdf5"
+    assert main(["data", "build", "hopper-medium-replay", "--out", str(ref), *BUILD]) == 0  # 2 parts (2 snapshots)
+    out = tmp_path / "killed.hdf5"
+    partial = tmp_path / "killed.hdf5.partial"
+    cmd = cli("data", "build", "hopper-medium-replay", "--out", str(out), *BUILD)
+    rng = random.Random(5)
+    # kill 1: somewhere in the first part (nothing finished); kill 2: after the first part's file is final
+    points = [lambda: partial.is_dir(), lambda: (partial / "part-00.hdf5").is_file()]
+    for ready in points:
+        rc = kill_when(cmd, ready, rng, max_delay_s=0.3)
+        assert rc == -9, "the build finished before the kill"
+        CASES["kill -9 during a dataset build"] += 1
+        assert not out.exists()  # never a final file from a killed build
+    assert (partial / "part-00.hdf5").is_file() and not (partial / "part-01.hdf5").exists()
+    done = run_to_end(cmd)
+    assert "part 0 (" in done.stderr and "reusing" in done.stderr  # the finished part was copied, not rolled out again
+    assert hashlib.sha256(out.read_bytes()).digest() == hashlib.sha256(ref.read_bytes()).digest()
+    assert not partial.exists(), done.stdout

@@ -45,6 +45,13 @@ Determinism: the same name, seed, policy files (by content) and BuildConfig give
 on the same backend and library versions: HDF5 objects without timestamps, fixed chunk shapes and
 compression, every chunk written exactly once in row order, written to a temp file then renamed.
 Host-side, not jittable (the rollout chunks are).
+
+Crash safety: each part is rolled out into its own file `<out>.partial/part-NN.hdf5` (temp + rename,
+with the part's identity in its `build` attribute), then the parts are copied in order into
+`<out>.partial/assemble.tmp`, which is renamed to `<out>` and the folder removed. A build killed at any
+point leaves `out` untouched (absent or the old file); the same command again copies the finished parts
+(when identity, policy bytes and config match) and rolls out the rest: the same bytes as an
+uninterrupted build (tests/faults/test_crash_resume.py). A part cut by the kill is rolled out again.
 """
 
 from __future__ import annotations
@@ -53,7 +60,8 @@ import functools
 import hashlib
 import json
 import os
-import tempfile
+import shutil
+import sys
 import zlib
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -518,26 +526,39 @@ def build_dataset(
 
     from tqdm.auto import tqdm
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".tmp", dir=out.parent)
-    os.close(fd)
+    partial = out.with_name(out.name + ".partial")
+    partial.mkdir(parents=True, exist_ok=True)
+    tmp = partial / "assemble.tmp"
+    dims = {"observations": (obs_size,), "next_observations": (obs_size,), "actions": (action_size,),
+            "rewards": (), "terminals": (), "timeouts": (), "infos/qpos": (nq,), "infos/qvel": (nv,)}
     bar = tqdm(total=size, desc=name, unit=" transitions", unit_scale=True, disable=not progress, mininterval=2.0)
     try:
-        with h5py.File(tmp, "w") as f:
-            dims = {"observations": (obs_size,), "next_observations": (obs_size,), "actions": (action_size,),
-                    "rewards": (), "terminals": (), "timeouts": (), "infos/qpos": (nq,), "infos/qvel": (nv,)}
-            writer = _RowWriter(f, size, dims, cfg)
-            for p, doc in zip(parts, part_docs):
-                bar.set_postfix_str(p.label)
-                source = _matching_part(sources.get(p.tag), doc, identity)
-                if source is not None:
-                    doc.update(_copy_part(source, writer, bar))
-                    continue
+        found = []
+        for i, (p, doc) in enumerate(zip(parts, part_docs)):  # every part into its own finished file
+            bar.set_postfix_str(p.label)
+            part_file = partial / f"part-{i:02d}.hdf5"
+            source = _matching_part(sources.get(p.tag), doc, identity)
+            if source is None and (source := _matching_part(part_file, doc, identity)) is not None:
+                print(f"{name}: part {i} ({p.label}) already built by an interrupted run, reusing {part_file}", file=sys.stderr)
+            if source is None:
                 snap = snaps.get(p.snapshot, (None, None))[0]
                 params = params_template(network) if snap is None else snap.params
                 progs = _programs(task, network, cfg.num_envs, cfg.chunk_steps, cfg.episode_length)
-                st = _rollout_part(progs, params, snap is None, part_key(seed, p), p.transitions, cfg, writer.append, bar)
-                doc.update({"episodes": st.episodes, **_return_stats(st.returns)})
+                part_tmp = partial / f"part-{i:02d}.tmp"
+                with h5py.File(part_tmp, "w") as pf:
+                    pw = _RowWriter(pf, p.transitions, dims, cfg)
+                    st = _rollout_part(progs, params, snap is None, part_key(seed, p), p.transitions, cfg, pw.append, bar)
+                    pw.close()
+                    pf.attrs["build"] = json.dumps({**identity, "parts": [{**doc, "episodes": st.episodes, **_return_stats(st.returns)}]}, sort_keys=True)
+                os.replace(part_tmp, part_file)
+                source = _matching_part(part_file, doc, identity)
+            else:
+                bar.update(p.transitions)
+            found.append(source)
+        with h5py.File(tmp, "w") as f:
+            writer = _RowWriter(f, size, dims, cfg)
+            for source, doc in zip(found, part_docs):
+                doc.update(_copy_part(source, writer, None))
             writer.close()
             total = _pooled(part_docs)
             mean = total["return_mean"]
@@ -555,9 +576,9 @@ def build_dataset(
             f.attrs["mean_return"] = np.nan if mean is None else mean
             f.attrs["build"] = json.dumps(summary, sort_keys=True)
         os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        shutil.rmtree(partial)
+    except PleInputError:
+        shutil.rmtree(partial, ignore_errors=True)
         raise
     finally:
         bar.close()
