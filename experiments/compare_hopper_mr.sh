@@ -29,9 +29,10 @@ else
   SIZE=200000
   PRE="--pretrain.n-steps 1000000 --pretrain.chunk-size 500 --pretrain.checkpoint-every 5000 --pretrain.ema-start 2000"
   PRETRAIN_MINUTES=${PRETRAIN_MINUTES:-4}
-  # N_adapt 5000 (the paper's) for ple, guided, dpo and lora; IQL 30k updates (PT's 1M does not fit a lease)
-  CMP="--teacher-queries 100 --n-query 50 --n-adapt 5000 --iql-steps 30000
-       --episodes 10 --seeds 1 --replan-every 2 --sample.n-steps 10"
+  # N_adapt 5000 (the paper's) for ple, guided, dpo and lora; IQL 20k updates (PT's 1M does not fit a lease);
+  # 10 episodes, replanning every 4 steps with 10 DDIM steps (the whole pipeline fits one 10-minute GPU call)
+  CMP="--teacher-queries 100 --n-query 50 --n-adapt 5000 --iql-steps 20000
+       --episodes 10 --seeds 1 --replan-every 4 --sample.n-steps 10"
 fi
 
 stage_data() {
