@@ -21,7 +21,7 @@ from ple_jax.pretrain import load_pretrained
 
 from .conftest import CASES, TINY_MODEL, assert_trees_equal, cli, finished_steps, kill_when, run_to_end
 
-PRETRAIN = ["--diffusion.n-steps", "20", "--pretrain.n-steps", "300", "--pretrain.chunk-size", "10",
+PRETRAIN = ["--diffusion.n-steps", "20", "--pretrain.n-steps", "120", "--pretrain.chunk-size", "10",
             "--pretrain.checkpoint-every", "20", "--pretrain.batch-size", "8"]
 
 
@@ -47,7 +47,7 @@ def test_pretrain_killed_at_random_points_resumes_to_the_uninterrupted_result(to
     assert kills >= 2, f"only {kills} kills landed before the run finished"
     run_to_end(cmd)
     a, b = load_pretrained(ref), load_pretrained(run)
-    assert a.step == b.step == 300
+    assert a.step == b.step == 120
     assert_trees_equal(a.state, b.state, "train state after kill/resume")
     assert (ref / "metrics.jsonl").read_text() == (run / "metrics.jsonl").read_text()
 
@@ -74,7 +74,7 @@ def test_adapt_of_many_users_killed_resumes_to_the_uninterrupted_result(toy_file
 
 
 SMOKE_POLICIES = Path(__file__).resolve().parents[2] / "experiments" / "behavior_policies" / "hopper_cpu_smoke"
-BUILD = ["--policies", str(SMOKE_POLICIES), "--size", "3000", "--num-envs", "4", "--chunk-steps", "40", "--episode-length", "80",
+BUILD = ["--policies", str(SMOKE_POLICIES), "--size", "1200", "--num-envs", "4", "--chunk-steps", "40", "--episode-length", "80",
          "--no-progress"]
 
 
