@@ -17,6 +17,7 @@ turned into numbers by cheap elementwise maps:
 from __future__ import annotations
 
 import math
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -63,3 +64,21 @@ def uniform(key: PRNGKey, shape: tuple[int, ...]) -> Array:
 
 def normal(key: PRNGKey, shape: tuple[int, ...]) -> Array:
     return to_normal(bits(key, math.prod(shape))).reshape(shape)
+
+
+def init_kernels(key: PRNGKey, shapes: Any, kernel: Callable[[Array, tuple[int, ...]], Array]) -> Any:
+    """A params tree shaped like `shapes` (e.g. from jax.eval_shape of a Flax init) from ONE bits call:
+    every leaf named 'kernel' is kernel(standard normals [prod(shape)], shape), in tree order; every
+    other leaf is zero. Flax's initialisers are one threefry instance per kernel, slow to compile on CPU."""
+    flat, tree = jax.tree_util.tree_flatten_with_path(shapes)
+    is_kernel = [str(getattr(p[-1], "key", p[-1])) == "kernel" for p, _ in flat]
+    z = normal(key, (max(sum(math.prod(l.shape) for (_, l), k in zip(flat, is_kernel) if k), 1),))
+    leaves, off = [], 0
+    for (_, leaf), k in zip(flat, is_kernel):
+        n = math.prod(leaf.shape)
+        if k:
+            leaves.append(kernel(z[off : off + n], leaf.shape).astype(leaf.dtype))
+            off += n
+        else:
+            leaves.append(jnp.zeros(leaf.shape, leaf.dtype))
+    return jax.tree_util.tree_unflatten(tree, leaves)

@@ -229,22 +229,14 @@ def orthogonal_tree(key: PRNGKey, shapes: Params, scale: float = math.sqrt(2.0))
     like `shapes`, from ONE random-bits call and one QR per kernel. Flax's orthogonal initializer per
     kernel would be one threefry instance each, and XLA:CPU compiles those slowly (ple_jax.adapt.rng;
     here init_iql's compile went from 29 s to a few seconds on the shared 2-core CPU)."""
-    flat, tree = jax.tree_util.tree_flatten_with_path(shapes)
-    is_kernel = [str(getattr(p[-1], "key", p[-1])) == "kernel" for p, _ in flat]
-    total = sum(math.prod(l.shape) for (_, l), k in zip(flat, is_kernel) if k)
-    z = rng.to_normal(rng.bits(key, max(total, 1)))
-    leaves, off = [], 0
-    for (_, leaf), k in zip(flat, is_kernel):
-        if not k:
-            leaves.append(jnp.zeros(leaf.shape, leaf.dtype))
-            continue
-        rows, cols = leaf.shape
-        m = z[off: off + rows * cols].reshape(max(rows, cols), min(rows, cols))
-        off += rows * cols
-        q, r = jnp.linalg.qr(m)
+
+    def kernel(z: Array, shape: tuple[int, ...]) -> Array:
+        rows, cols = shape
+        q, r = jnp.linalg.qr(z.reshape(max(rows, cols), min(rows, cols)))
         q = q * jnp.sign(jnp.diagonal(r))[None, :]
-        leaves.append((scale * (q if rows >= cols else q.T)).astype(leaf.dtype))
-    return jax.tree_util.tree_unflatten(tree, leaves)
+        return scale * (q if rows >= cols else q.T)
+
+    return rng.init_kernels(key, shapes, kernel)
 
 
 def init_iql(cfg: IQLConfig, obs_dim: int, act_dim: int, key: PRNGKey) -> IQLState:

@@ -14,6 +14,7 @@ is part of its state). PT+IQL acts as a plain policy (evaluate.policy_agent).
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 from typing import Any, Callable
 
@@ -85,15 +86,15 @@ class LoRAState:
 # ---------------------------------------------------------------- shared acting code
 
 
-class _DiffusionMethod:
+class _DiffusionMethod(abc.ABC):
     """agent / eval_state from `eps_builder`; subclasses define adapt, cost, eps_builder."""
 
     sample: SampleConfig
     name: str
 
+    @abc.abstractmethod
     def eps_builder(self, pre) -> Callable[[Params, Any], EpsFn]:
         """(shared planner params, ONE user's state) -> ε function (evaluate.agents.EpsBuilder)."""
-        raise NotImplementedError
 
     def user_eps(self, pre, state_u) -> EpsFn:
         """ε of one user (leading axis removed) with the pretrained params."""

@@ -114,20 +114,7 @@ class RewardModel:
 def lecun_tree(key: PRNGKey, shapes: Params) -> Params:
     """A params tree shaped like `shapes`: leaves named 'kernel' ~ N(0, 1/fan_in) (fan_in = all but the
     last axis), every other leaf zero; one `jax.random.bits` call for all kernels."""
-    flat, tree = jax.tree_util.tree_flatten_with_path(shapes)
-    is_kernel = [str(getattr(p[-1], "key", p[-1])) == "kernel" for p, _ in flat]
-    total = sum(math.prod(l.shape) for (_, l), k in zip(flat, is_kernel) if k)
-    z = rng.to_normal(rng.bits(key, max(total, 1)))
-    leaves, off = [], 0
-    for (_, leaf), k in zip(flat, is_kernel):
-        n = math.prod(leaf.shape)
-        if k:
-            fan_in = max(math.prod(leaf.shape[:-1]), 1)
-            leaves.append((z[off : off + n] / math.sqrt(fan_in)).reshape(leaf.shape).astype(leaf.dtype))
-            off += n
-        else:
-            leaves.append(jnp.zeros(leaf.shape, leaf.dtype))
-    return jax.tree_util.tree_unflatten(tree, leaves)
+    return rng.init_kernels(key, shapes, lambda z, shape: (z / math.sqrt(max(math.prod(shape[:-1]), 1))).reshape(shape))
 
 
 def bt_loss(model: RewardModel, params: Params, x_w: Array, x_l: Array) -> tuple[Array, Metrics]:
