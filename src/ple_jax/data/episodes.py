@@ -176,6 +176,13 @@ def segment_context(table: ContextTable, episode: Array, start: Array, horizon: 
     return pooled, has
 
 
+def episode_means(table: ContextTable) -> Array:
+    """Mean of τ_full features over each whole episode -> [E, F] (what f pools for the full trajectory)."""
+    n = table.lengths
+    total = table.prefix[jnp.arange(n.shape[0]), n]
+    return total / jnp.maximum(n, 1)[:, None].astype(total.dtype)
+
+
 def outside_segment_mask(mask: Array, start: Array, horizon: int) -> Array:
     """mask [B, L] of τ_full real steps, start [B] -> [B, L] real steps outside the segment."""
     t = jnp.arange(mask.shape[-1])[None, :]
@@ -194,6 +201,7 @@ __all__ = [
     "ContextTable",
     "make_context_table",
     "segment_context",
+    "episode_means",
     "outside_segment_mask",
     "PleInputError",
 ]

@@ -31,6 +31,7 @@ from ple_jax.data.episodes import (
     ContextTable,
     Episodes,
     SegmentIndex,
+    episode_means,
     gather_segments,
     make_context_table,
     make_segment_index,
@@ -288,8 +289,7 @@ def fit(
         normalizer = fit_normalizer(feats, np.asarray(episodes.mask), normalizer_kind)
     data = prepare_data(episodes, trainer.model_cfg, normalizer)
     if int(state.step) == 0:  # fresh run: frozen encoder calibration from the data (models/encoder.py)
-        ctx = data.context
-        means = ctx.prefix[jnp.arange(ctx.lengths.shape[0]), ctx.lengths] / jnp.maximum(ctx.lengths, 1)[:, None]
+        means = episode_means(data.context)
         cal = lambda p: {**p, "encoder": calibrate_encoder(p["encoder"], means)}
         state = state.replace(params=cal(state.params), ema_params=cal(state.ema_params))
     meta = trainer.meta(facts, normalizer)

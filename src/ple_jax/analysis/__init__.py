@@ -1,0 +1,1 @@
+"""Analyses of trained planners (the paper's latent-space figure: latent.py)."""

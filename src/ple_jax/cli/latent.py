@@ -1,0 +1,118 @@
+"""`ple-jax latent`: the paper's latent-space analysis of a pretrained planner — f(τ_full) of up to 1000
+dataset episodes, a t-SNE map coloured by normalized score, and how much of the score z carries
+(analysis/latent.py: cross-validated linear-probe R² and k-NN score agreement, next to the pooled
+features f reads and to f at initialisation).
+
+    ple-jax latent --checkpoint runs/hopper-mr/pretrain --dataset runs/hopper-mr/hopper-medium-replay.hdf5 \
+        --out results/latent-hopper-mr
+
+Writes <out>/latent.json (report, per-episode returns, scores, z and t-SNE coordinates) and <out>/latent.png.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+from ple_jax.errors import require
+
+FORMAT = "ple_jax.latent/1"
+
+
+@dataclasses.dataclass(frozen=True)
+class Latent:
+    """t-SNE of f(τ_full) over dataset episodes coloured by normalized score, with probe numbers."""
+
+    checkpoint: Path
+    dataset: Path
+    out: Path
+    task: str = "auto"
+    """for the score reference: hopper | walker2d | halfcheetah; auto: from the dataset's file name"""
+    max_episodes: int = 1000
+    """episodes drawn (without replacement) when the dataset has more"""
+    min_length: int = 0
+    """skip episodes shorter than this (0: the checkpoint's horizon)"""
+    perplexity: float = 30.0
+    neighbours: int = 10
+    seed: int = 0
+    reference_random: float | None = None
+    reference_expert: float | None = None
+    step: int | None = None
+
+
+def run_latent(c: Latent) -> dict:
+    import jax
+    import numpy as np
+
+    from ple_jax.analysis.latent import episode_embeddings, initial_encoder, latent_report, plot_latent, tsne_2d
+    from ple_jax.checkpoint import write_json_atomic
+    from ple_jax.data.d4rl import load_d4rl
+    from ple_jax.data.episodes import episode_means
+    from ple_jax.data.scores import normalized_score, task_name
+    from ple_jax.evaluate.tasks import canonical_task, task_reference
+    from ple_jax.pretrain import load_pretrained, prepare_data
+
+    require(c.max_episodes >= 20, f"--max-episodes must be >= 20, got {c.max_episodes}")
+    require(c.perplexity > 0 and c.neighbours >= 1 and c.min_length >= 0, "--perplexity must be > 0, --neighbours >= 1, --min-length >= 0")
+    require(Path(c.dataset).is_file(), f"{c.dataset}: dataset file not found")
+    task = canonical_task(task_name(Path(c.dataset).stem) if c.task == "auto" else c.task)
+    reference = task_reference(task, c.reference_random, c.reference_expert)
+    require(reference is not None, f"task {task} has no score reference: pass --reference-random and --reference-expert")
+    t0 = time.time()
+    pre = load_pretrained(c.checkpoint, c.step)
+    mcfg = pre.trainer.model_cfg
+    d4rl, report = load_d4rl(c.dataset, horizon=mcfg.horizon)
+    ep = d4rl.episodes
+    require(ep.observations.shape[-1] == mcfg.obs_dim and ep.actions.shape[-1] == mcfg.act_dim,
+            f"{c.dataset}: observation/action sizes {ep.observations.shape[-1]}/{ep.actions.shape[-1]} but the checkpoint "
+            f"{c.checkpoint} has {mcfg.obs_dim}/{mcfg.act_dim}")
+    lengths = np.asarray(ep.lengths)
+    keep = np.flatnonzero(lengths >= (c.min_length or mcfg.horizon))
+    require(keep.size >= 20, f"{c.dataset}: only {keep.size} episodes of at least {c.min_length or mcfg.horizon} steps (need 20)")
+    rng = np.random.default_rng(c.seed)
+    chosen = np.sort(rng.choice(keep, size=min(c.max_episodes, keep.size), replace=False))
+    ep = jax.tree_util.tree_map(lambda a: a[chosen], ep)  # every field is [E, ...]
+    prepared = prepare_data(ep, mcfg, pre.normalizer)
+    returns = np.asarray((ep.rewards * ep.mask).sum(-1), np.float64)
+    scores = np.asarray(normalized_score(returns, reference=reference), np.float64)
+    planner = pre.trainer.planner
+    z = np.asarray(episode_embeddings(planner, pre.params, prepared))
+    z0 = np.asarray(episode_embeddings(planner, initial_encoder(planner, prepared, jax.random.PRNGKey(c.seed)), prepared))
+    pooled = np.asarray(episode_means(prepared.context))
+    numbers = latent_report(z, scores, {"z_at_init": z0, "pooled_features": pooled}, k=c.neighbours)
+    xy = tsne_2d(z, seed=c.seed, perplexity=c.perplexity)
+    out = Path(c.out)
+    out.mkdir(parents=True, exist_ok=True)
+    title = (f"{Path(c.dataset).stem}: f(τ_full) of {len(chosen)} episodes, t-SNE\n"
+             f"checkpoint step {pre.step}; probe R² {numbers['z']['probe_r2']:.2f} (f at init {numbers['z_at_init']['probe_r2']:.2f})")
+    plot_latent(xy, scores, out / "latent.png", title)
+    doc = {
+        "format": FORMAT,
+        "task": task,
+        "dataset": str(c.dataset),
+        "checkpoint": str(c.checkpoint),
+        "checkpoint_step": pre.step,
+        "reference": {"random": reference.random, "expert": reference.expert, "source": reference.source},
+        "episodes": chosen.tolist(),
+        "skipped_short": int(lengths.size - keep.size),
+        "returns": returns.tolist(),
+        "scores": scores.tolist(),
+        "score_mean": float(scores.mean()),
+        "score_std": float(scores.std()),
+        "z": z.tolist(),
+        "tsne": xy.tolist(),
+        "report": numbers,
+        "config": {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(c).items()},
+        "seconds": time.time() - t0,
+    }
+    write_json_atomic(out / "latent.json", doc)
+    print(f"{len(chosen)} episodes, scores {scores.mean():.1f} ± {scores.std():.1f} (min {scores.min():.1f}, max {scores.max():.1f})")
+    print(f"{'features':<16} {'dims':>4} {'probe R²':>9} {'kNN ρ':>7}")
+    for name, r in numbers.items():
+        print(f"{name:<16} {r['dims']:>4} {r['probe_r2']:>9.3f} {r['knn_spearman']:>7.3f}")
+    print(f"-> {out}/latent.json, {out}/latent.png")
+    return doc
+
+
+COMMANDS = {"latent": (Latent, run_latent)}
