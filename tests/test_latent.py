@@ -61,24 +61,8 @@ def test_whole_episode_embedding_is_the_encoder_over_every_step():
     assert xy.shape == (12, 2) and np.isfinite(xy).all()
 
 
-@pytest.fixture(scope="module")
-def scored_files(tmp_path_factory):
-    """Toy point-mass dataset whose rewards are the eastward velocity (so returns differ by style), and an
-    untrained checkpoint for it."""
-    from ple_jax.data.d4rl import save_d4rl
-    from ple_jax.data.toy import style_episodes
-    from tests.label.conftest import TINY_MODEL, write_untrained_checkpoint
-
-    d = tmp_path_factory.mktemp("latent")
-    ep, _ = style_episodes(n_episodes=40, length=40, n_styles=4, seed=2)
-    ep = ep.replace(rewards=ep.observations[..., 2] * ep.mask)
-    save_d4rl(d / "toy.hdf5", ep)
-    write_untrained_checkpoint(d / "run", ep, TINY_MODEL)
-    return d / "toy.hdf5", d / "run", np.asarray((ep.rewards * ep.mask).sum(-1))
-
-
-def test_latent_command_writes_report_and_plot(scored_files, tmp_path, capsys):
-    data, run, returns = scored_files
+def test_latent_command_writes_report_and_plot(scored_toy, tmp_path, capsys):
+    data, run, returns = scored_toy
     out = tmp_path / "lat"
     argv = ["latent", "--checkpoint", str(run), "--dataset", str(data), "--out", str(out), "--task", "pointmass",
             "--reference-random", "0", "--reference-expert", "10", "--max-episodes", "30", "--perplexity", "5"]

@@ -40,3 +40,28 @@ def test_table_has_one_row_per_method_and_every_column():
     md = format_markdown(doc)
     table = [l for l in md.splitlines() if l.startswith("|")]
     assert len(table) == 4 and all(l.count("|") == len(COLUMNS) + 1 for l in table)
+
+
+def test_compare_runs_end_to_end_and_short_runs_fit_one_chunk(scored_toy, tmp_path):
+    """The happy path on a toy point-mass checkpoint with the two cheapest methods: N_adapt 7 is below the
+    default chunk (100) and runs exactly 7 updates in one chunk."""
+    import json
+
+    data, run, _ = scored_toy
+    out = tmp_path / "cmp"
+    argv = ["compare", "--checkpoint", str(run), "--dataset", str(data), "--task", "pointmass", "--out", str(out),
+            "--teacher-queries", "12", "--methods", "ple", "diffuser", "--n-adapt", "7", "--adapt.batch-size", "4",
+            "--episodes", "2", "--n-steps", "8", "--sample.n-steps", "2", "--reference-random", "0", "--reference-expert", "1",
+            "--no-progress"]
+    assert main(argv) == 0
+    doc = json.loads((out / "compare.json").read_text())
+    rows = {r["method"]: r for r in doc["rows"]}
+    assert list(rows) == ["ple", "diffuser"] and doc["n_query"] == 12
+    assert rows["ple"]["adapt_updates"] == 7 and len(rows["ple"]["adapt_chunk_s"]) == 1
+    assert rows["ple"]["trainable_params_per_user"] == 2 * 4 and rows["ple"]["bytes_per_user"] == 2 * 4 * 4  # z_w, z_l [d_e = 4] float32
+    assert rows["diffuser"]["trainable_params_per_user"] == 0 and rows["diffuser"]["adapt_updates"] == 0
+    for name in rows:
+        res = json.loads((out / "results" / f"{name}.json").read_text())
+        assert res["method"] == name and res["summary"]["episodes"] == 2
+    table = [l for l in (out / "compare.md").read_text().splitlines() if l.startswith("| ple") or l.startswith("| diffuser")]
+    assert len(table) == 2

@@ -78,16 +78,23 @@ class Compare:
     progress: bool = True
 
 
+def fit_chunk(cfg, n_steps: int):
+    """cfg with n_steps and a chunk no longer than the run (so N updates below the default chunk run N, not
+    a whole chunk)."""
+    return cfg.replace(n_steps=n_steps, chunk_size=min(cfg.chunk_size, n_steps))
+
+
 def method_configs(c: Compare) -> dict[str, dict]:
     """Config keywords of each METHODS factory; N_adapt applies to every alignment method."""
     n = c.n_adapt
     return {
-        "ple": dict(adapt_cfg=c.adapt.replace(n_steps=n), sample=c.sample, progress=c.progress),
+        "ple": dict(adapt_cfg=fit_chunk(c.adapt, n), sample=c.sample, progress=c.progress),
         "diffuser": dict(sample=c.sample),
-        "guided": dict(reward=c.reward.replace(n_steps=n), guidance=c.guidance, sample=c.sample, progress=c.progress),
-        "dpo": dict(dpo=c.dpo.replace(n_steps=n), sample=c.sample, progress=c.progress),
-        "lora": dict(dpo=c.lora.replace(n_steps=n), rank=c.lora_rank, alpha=float(c.lora_rank), sample=c.sample, progress=c.progress),
-        "pt_iql": dict(pt=c.pt, iql=c.iql, iql_steps=c.iql_steps, progress=c.progress),
+        "guided": dict(reward=fit_chunk(c.reward, n), guidance=c.guidance, sample=c.sample, progress=c.progress),
+        "dpo": dict(dpo=fit_chunk(c.dpo, n), sample=c.sample, progress=c.progress),
+        "lora": dict(dpo=fit_chunk(c.lora, n), rank=c.lora_rank, alpha=float(c.lora_rank), sample=c.sample, progress=c.progress),
+        "pt_iql": dict(pt=fit_chunk(c.pt, c.pt.n_steps), iql=c.iql.replace(chunk_size=min(c.iql.chunk_size, c.iql_steps)),
+                       iql_steps=c.iql_steps, progress=c.progress),
     }
 
 
@@ -103,12 +110,14 @@ def _check_static(c: Compare) -> None:
     require(c.n_adapt > 0 and c.iql_steps > 0, "--n-adapt and --iql-steps must be > 0")
     require(c.episodes >= 1 and c.seeds >= 1 and c.n_steps >= 0, "--episodes, --seeds must be >= 1 and --n-steps >= 0")
     require((c.reference_random is None) == (c.reference_expert is None), "give both --reference-random and --reference-expert, or neither")
-    require(c.iql_steps % c.iql.chunk_size == 0, f"--iql-steps={c.iql_steps} must be a multiple of --iql.chunk-size={c.iql.chunk_size}")
-    require(c.pt.n_steps % c.pt.chunk_size == 0, f"--pt.n-steps={c.pt.n_steps} must be a multiple of --pt.chunk-size={c.pt.chunk_size}")
+    require(c.iql_steps <= c.iql.chunk_size or c.iql_steps % c.iql.chunk_size == 0,
+            f"--iql-steps={c.iql_steps} must be a multiple of --iql.chunk-size={c.iql.chunk_size} (or at most one chunk)")
+    require(c.pt.n_steps <= c.pt.chunk_size or c.pt.n_steps % c.pt.chunk_size == 0,
+            f"--pt.n-steps={c.pt.n_steps} must be a multiple of --pt.chunk-size={c.pt.chunk_size} (or at most one chunk)")
     c.sample.validate()
 
 
-def _labels(c: Compare, episodes, horizon: int):
+def labels_for(c, episodes, horizon: int):
     """{user: PreferenceLabels} (validated against the dataset, cut to --n-query)."""
     import numpy as np
 
@@ -167,7 +176,7 @@ def run_compare(c: Compare) -> dict:
     require(Path(c.dataset).is_file(), f"{c.dataset}: dataset file not found")
     d4rl, _ = load_d4rl(c.dataset, horizon=horizon)
     episodes = d4rl.episodes
-    labels, label_source = _labels(c, episodes, horizon)
+    labels, label_source = labels_for(c, episodes, horizon)
     names = list(labels)
     pairs = to_winner_loser([labels[n] for n in names])
     counts = np.asarray(pairs.valid).sum(-1)

@@ -1,0 +1,264 @@
+"""`ple-jax ablate`: the paper's PLE ablations on one task — prior × adaptation seed × N_adapt in compiled
+adaptation sweeps (parallel.sweep_adapt: grid points are rows of one program), then every adapted PLE pair
+under every guidance weight u, all rows in ONE compiled rollout.
+
+    ple-jax ablate --checkpoint runs/hopper-mr/pretrain --dataset runs/hopper-mr/hopper-medium-replay.hdf5 \
+        --task hopper --teacher-queries 100 --n-query 50 --out results/ablate-hopper-mr
+
+Rows are (prior, seed, n_adapt, u). The main grid is priors × seeds at --n-adapt with every u of --u;
+--n-adapt-sweep adds (default prior, every seed, each N, the default u) rows. Every row is evaluated with the
+same environment starts and the same sampling noise (the rollout's user id is 0 for all rows), so rows differ
+only by their hyper-parameters (paired comparison). The d_e ablation needs one pretraining per d_e: run this
+command on each checkpoint.
+
+Writes <out>/ablate.json (every row's episodes and summary), <out>/ablate.md (tables: mean ± s.e. over seeds)
+and <out>/ablate.png (score vs u per prior; score vs N_adapt).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+from ple_jax.config import AdaptConfig, SampleConfig
+from ple_jax.errors import require
+
+FORMAT = "ple_jax.ablate/1"
+PRIORS = ("uniform", "gaussian", "fixed")
+
+
+@dataclasses.dataclass(frozen=True)
+class Ablate:
+    """PLE ablations on one task: priors, seeds, N_adapt and u, in compiled sweeps; one table and one plot."""
+
+    checkpoint: Path
+    dataset: Path
+    task: str
+    out: Path
+    labels: Path | None = None
+    """label file (ple_jax.labels/1) over --dataset with ONE user (--users picks it); or use --teacher-queries"""
+    users: tuple[str, ...] = ()
+    teacher_queries: int = 0
+    teacher_seed: int = 0
+    n_query: int = 0
+    """use the first N pairs (0: all)"""
+    priors: tuple[str, ...] = PRIORS
+    seeds: int = 2
+    """adaptation seeds per grid point"""
+    n_adapt: int = 5000
+    n_adapt_sweep: tuple[int, ...] = ()
+    """extra N_adapt values, run with the default prior (--adapt.prior) and u (--sample.u)"""
+    u: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05, 0.1)
+    """guidance weights u of the winner/loser formula (v from --sample.v)"""
+    episodes: int = 10
+    eval_seed: int = 0
+    n_steps: int = 0
+    """env steps per episode (0: the task's time limit)"""
+    replan_every: int = 1
+    chunk_episodes: int = 0
+    adapt: AdaptConfig = AdaptConfig()
+    sample: SampleConfig = SampleConfig()
+    reference_random: float | None = None
+    reference_expert: float | None = None
+    step: int | None = None
+    seed: int = 0
+    progress: bool = True
+
+
+def _check_static(c: Ablate) -> None:
+    from ple_jax.evaluate.tasks import canonical_task
+
+    canonical_task(c.task)
+    require((c.labels is None) != (c.teacher_queries == 0), "give exactly one of --labels FILE or --teacher-queries N")
+    unknown = [p for p in c.priors if p not in PRIORS]
+    require(not unknown and len(c.priors) > 0 and len(set(c.priors)) == len(c.priors), f"--priors must be distinct names of {PRIORS}, got {list(c.priors)}")
+    require(c.seeds >= 1 and c.n_adapt >= 1 and all(n >= 1 for n in c.n_adapt_sweep), "--seeds, --n-adapt and --n-adapt-sweep values must be >= 1")
+    require(len(c.u) > 0 and all(u >= 0 for u in c.u), f"--u must be non-empty and >= 0, got {list(c.u)}")
+    require(c.episodes >= 1 and c.n_steps >= 0 and c.chunk_episodes >= 0, "--episodes must be >= 1, --n-steps and --chunk-episodes >= 0")
+    require((c.reference_random is None) == (c.reference_expert is None), "give both --reference-random and --reference-expert, or neither")
+    c.adapt.replace(n_steps=c.n_adapt).validate()
+    c.sample.validate()
+
+
+def _adapt_rows(c: Ablate, pre, data, pairs, key) -> tuple[list[dict], "np.ndarray", "np.ndarray", float]:  # noqa: F821
+    """-> (rows [{prior, seed, n_adapt, loss}], z_w [R, d_e], z_l [R, d_e], wall seconds)."""
+    import numpy as np
+
+    from ple_jax.adapt.inversion import make_adapt
+    from ple_jax.cli.compare import fit_chunk
+    from ple_jax.parallel.sweep import product_grid, sweep_adapt
+
+    planner, schedule = pre.trainer.planner, pre.trainer.schedule
+    ids = np.zeros((1,), np.int32)
+    rows, zw, zl = [], [], []
+    t0 = time.perf_counter()
+    sweeps = [(c.n_adapt, list(c.priors))] + [(n, [c.adapt.prior]) for n in c.n_adapt_sweep if n != c.n_adapt]
+    for n, priors in sweeps:
+        cfg = fit_chunk(c.adapt, n)
+        grid = product_grid(prior=priors, seed=list(range(c.seeds)))
+        print(f"== adapting {len(grid['seed'])} grid points ({len(priors)} priors × {c.seeds} seeds), N_adapt {n}", flush=True)
+        state, hist = sweep_adapt(make_adapt(cfg, planner, schedule), pre.params, data.prepared.diffused, pairs, ids, key, grid, progress=c.progress)
+        for g, (p, s) in enumerate(zip(grid["prior"].tolist(), grid["seed"].tolist())):
+            rows.append({"prior": p, "seed": int(s), "n_adapt": n, "final_loss": float(hist[-1, g, 0])})
+        zw.append(np.asarray(state.z_w)[:, 0])
+        zl.append(np.asarray(state.z_l)[:, 0])
+    return rows, np.concatenate(zw), np.concatenate(zl), time.perf_counter() - t0
+
+
+def run_ablate(c: Ablate) -> dict:
+    import jax
+    import numpy as np
+
+    from ple_jax import checkpoint as ckpt
+    from ple_jax.baselines.base import make_data
+    from ple_jax.checkpoint import write_json_atomic
+    from ple_jax.cli.compare import labels_for
+    from ple_jax.cli.evaluate import check_checkpoint_fits_task
+    from ple_jax.data.d4rl import load_d4rl
+    from ple_jax.data.labels import to_winner_loser
+    from ple_jax.evaluate.agents import diffusion_agent, ple_eps_builder, ple_states
+    from ple_jax.evaluate.results import user_summary
+    from ple_jax.evaluate.sweep import EvalConfig, run_evaluation
+    from ple_jax.evaluate.tasks import canonical_task, make_task_env, task_reference
+    from ple_jax.pretrain import load_pretrained
+
+    _check_static(c)
+    task = canonical_task(c.task)
+    env = make_task_env(task)
+    run_dir = Path(c.checkpoint)
+    ck = run_dir / "checkpoints" if (run_dir / "checkpoints").is_dir() else run_dir
+    _, meta = ckpt.read_meta(ckpt.manager(ck, create=False), c.step)
+    check_checkpoint_fits_task(c.checkpoint, meta["model"], task, env)
+    horizon, variant = int(meta["model"]["horizon"]), meta["model"].get("variant", "states")
+    limit = horizon if variant == "joint" else horizon - 1
+    require(1 <= c.replan_every <= limit, f"--replan-every must be in [1, {limit}] for the checkpoint's horizon {horizon}, got {c.replan_every}")
+    require(Path(c.dataset).is_file(), f"{c.dataset}: dataset file not found")
+    d4rl, _ = load_d4rl(c.dataset, horizon=horizon)
+    labels, source = labels_for(c, d4rl.episodes, horizon)
+    require(len(labels) == 1, f"{source}: ablate adapts one user; pick one with --users (has {sorted(labels)})")
+    pairs = to_winner_loser(list(labels.values()))
+    reference = task_reference(task, c.reference_random, c.reference_expert)
+
+    pre = load_pretrained(c.checkpoint, c.step)
+    data = make_data(pre, d4rl.episodes, d4rl.terminated)
+    adapt_rows, zw, zl, adapt_s = _adapt_rows(c, pre, data, pairs, jax.random.PRNGKey(c.seed))
+    main_rows = [i for i, r in enumerate(adapt_rows) if r["n_adapt"] == c.n_adapt]
+    rows = [dict(adapt_rows[i], u=float(u)) for i in main_rows for u in c.u]
+    # the N_adapt sweep at the default u; its point at --n-adapt is in the main grid unless u is not swept there
+    extra = [i for i, r in enumerate(adapt_rows) if r["n_adapt"] != c.n_adapt or (
+        c.n_adapt_sweep and c.sample.u not in c.u and r["prior"] == c.adapt.prior)]
+    rows += [dict(adapt_rows[i], u=float(c.sample.u)) for i in extra]
+    src = [i for i in main_rows for _ in c.u] + extra
+    u = np.asarray([r["u"] for r in rows], np.float32)
+    states = ple_states(zw[src], zl[src], u, np.full_like(u, c.sample.v))
+    planner = pre.trainer.planner
+    agent = diffusion_agent(planner, pre.params, pre.trainer.schedule, c.sample, pre.normalizer, ple_eps_builder(planner), c.replan_every, name="ple")
+    cfg = EvalConfig(episodes=c.episodes, seeds=(c.eval_seed,), n_steps=c.n_steps, chunk_episodes=c.chunk_episodes, progress=c.progress)
+    print(f"== evaluating {len(rows)} rows × {c.episodes} episodes in one rollout", flush=True)
+    run = run_evaluation(env, agent, states, cfg, user_ids=np.zeros(len(rows), np.int32))  # same noise for every row
+    for i, r in enumerate(rows):
+        r.update(user_summary(run.returns[i], run.lengths[i], run.nan_actions[i], reference, {}))
+    doc = {
+        "format": FORMAT,
+        "task": task,
+        "checkpoint": str(c.checkpoint),
+        "checkpoint_step": pre.step,
+        "dataset": str(c.dataset),
+        "labels": source,
+        "n_query": int(np.asarray(pairs.valid).sum()),
+        "reference": None if reference is None else {"random": reference.random, "expert": reference.expert, "source": reference.source},
+        "adapt_wall_s": adapt_s,
+        "eval_wall_s": run.wall_s,
+        "eval_compile_s": run.compile_s,
+        "rows": rows,
+        "config": _jsonable(c),
+        "device": str(jax.devices()[0]),
+        "jax_version": jax.__version__,
+    }
+    out = Path(c.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "ablate.json", doc)
+    md = format_markdown(doc)
+    (out / "ablate.md").write_text(md)
+    plot_ablate(doc, out / "ablate.png")
+    print(md)
+    print(f"-> {out}/ablate.json, {out}/ablate.md, {out}/ablate.png")
+    return doc
+
+
+def _jsonable(c) -> dict:
+    from ple_jax.cli.compare import _jsonable as j
+
+    return j(dataclasses.asdict(c))
+
+
+def _score(r: dict) -> float:
+    return r["normalized_mean"] if r.get("normalized_mean") is not None else r["return_mean"]
+
+
+def group_over_seeds(rows: list[dict], keys: tuple[str, ...]) -> list[dict]:
+    """Mean ± s.e. over adaptation seeds of each row's mean score, per distinct value of `keys`."""
+    import numpy as np
+
+    groups: dict[tuple, list[float]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r[k] for k in keys), []).append(_score(r))
+    out = []
+    for k, v in groups.items():
+        v = np.asarray(v)
+        out.append({**dict(zip(keys, k)), "mean": float(v.mean()), "se": float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else 0.0, "seeds": int(v.size)})
+    return out
+
+
+def format_markdown(doc: dict) -> str:
+    what = "normalized score" if doc["reference"] is not None else "return"
+    c = doc["config"]
+    main = [r for r in doc["rows"] if r["n_adapt"] == c["n_adapt"]]
+    g = group_over_seeds(main, ("prior", "u"))
+    us = sorted({r["u"] for r in g})
+    priors = list(dict.fromkeys(r["prior"] for r in g))
+    cell = {(r["prior"], r["u"]): f"{r['mean']:.1f} ± {r['se']:.1f}" for r in g}
+    lines = [f"**{doc['task']}**, N_query {doc['n_query']}, N_adapt {c['n_adapt']}, {c['seeds']} adaptation seed(s), "
+             f"{c['episodes']} episodes per row; {what} (mean ± s.e. over seeds) by prior (rows) and u (columns).", "",
+             "| prior | " + " | ".join(f"u = {u:g}" for u in us) + " |", "|---|" + "---|" * len(us)]
+    lines += [f"| {p} | " + " | ".join(cell.get((p, u), "—") for u in us) + " |" for p in priors]
+    sweep = [r for r in doc["rows"] if r["u"] == c["sample"]["u"] and r["prior"] == c["adapt"]["prior"]]
+    if len({r["n_adapt"] for r in sweep}) > 1:
+        lines += ["", f"N_adapt sweep (prior {c['adapt']['prior']}, u = {c['sample']['u']:g}):", "", "| N_adapt | " + what + " | final loss |", "|---|---|---|"]
+        loss = {}
+        for r in sweep:
+            loss.setdefault(r["n_adapt"], []).append(r["final_loss"])
+        for r in sorted(group_over_seeds(sweep, ("n_adapt",)), key=lambda r: r["n_adapt"]):
+            lines.append(f"| {r['n_adapt']} | {r['mean']:.1f} ± {r['se']:.1f} | {sum(loss[r['n_adapt']]) / len(loss[r['n_adapt']]):.4f} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_ablate(doc: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    c = doc["config"]
+    what = "normalized score" if doc["reference"] is not None else "return"
+    main = group_over_seeds([r for r in doc["rows"] if r["n_adapt"] == c["n_adapt"]], ("prior", "u"))
+    sweep = group_over_seeds([r for r in doc["rows"] if r["u"] == c["sample"]["u"] and r["prior"] == c["adapt"]["prior"]], ("n_adapt",))
+    fig, axes = plt.subplots(1, 2 if len(sweep) > 1 else 1, figsize=(9 if len(sweep) > 1 else 5, 3.6), squeeze=False)
+    ax = axes[0, 0]
+    for p in dict.fromkeys(r["prior"] for r in main):
+        pts = sorted((r["u"], r["mean"], r["se"]) for r in main if r["prior"] == p)
+        ax.errorbar([q[0] for q in pts], [q[1] for q in pts], [q[2] for q in pts], marker="o", capsize=3, label=p)
+    ax.set(xlabel="u", ylabel=what, title=f"{doc['task']}: N_adapt {c['n_adapt']}")
+    ax.legend(fontsize=8)
+    if len(sweep) > 1:
+        pts = sorted((r["n_adapt"], r["mean"], r["se"]) for r in sweep)
+        ax = axes[0, 1]
+        ax.errorbar([q[0] for q in pts], [q[1] for q in pts], [q[2] for q in pts], marker="o", capsize=3)
+        ax.set(xscale="log", xlabel="N_adapt", ylabel=what, title=f"prior {c['adapt']['prior']}, u = {c['sample']['u']:g}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+COMMANDS = {"ablate": (Ablate, run_ablate)}

@@ -1,0 +1,39 @@
+"""`ple-jax ablate`: prior × seed × N_adapt sweeps and every u in one rollout, on a toy point-mass checkpoint
+(untrained: the command's plumbing and the adaptation's loss are what is checked, not a score)."""
+
+import json
+
+import numpy as np
+
+from ple_jax.cli import main
+
+
+def test_ablate_rows_tables_and_loss_falling_with_n_adapt(scored_toy, tmp_path, capsys):
+    data, run, _ = scored_toy
+    out = tmp_path / "abl"
+    base = ["ablate", "--checkpoint", str(run), "--dataset", str(data), "--task", "pointmass", "--out", str(out),
+            "--teacher-queries", "12", "--no-progress"]
+    argv = base + ["--n-adapt", "20", "--n-adapt-sweep", "2", "60", "--u", "0", "0.5", "--seeds", "2", "--episodes", "2",
+                   "--n-steps", "8", "--adapt.batch-size", "4", "--adapt.chunk-size", "2", "--adapt.lr", "0.05", "--sample.n-steps", "2"]
+    assert main(argv) == 0
+    doc = json.loads((out / "ablate.json").read_text())
+    rows = doc["rows"]
+    # 3 priors × 2 seeds × 2 u, then the N_adapt sweep at the default u 0.02: N = 2, 60 and (0.02 is not
+    # among --u) N = 20, each for 2 seeds
+    assert len(rows) == 12 + 6
+    main_rows = [r for r in rows if r["n_adapt"] == 20 and r["u"] in (0.0, 0.5)]
+    assert sorted({(r["prior"], r["seed"], r["u"]) for r in main_rows}) == sorted(
+        (p, s, u) for p in ("uniform", "gaussian", "fixed") for s in (0, 1) for u in (0.0, 0.5))
+    sweep = {(r["n_adapt"], r["seed"]): r["final_loss"] for r in rows if r["u"] == 0.02}
+    assert sorted(sweep) == [(n, s) for n in (2, 20, 60) for s in (0, 1)]
+    for s in (0, 1):  # the inversion lowers its loss with more updates
+        assert sweep[(60, s)] < sweep[(2, s)]
+    assert all(len(r["returns"]) == 1 and len(r["returns"][0]) == 2 for r in rows)  # [seeds, episodes]
+    md = (out / "ablate.md").read_text()
+    assert md.count("\n| uniform |") == md.count("\n| gaussian |") == md.count("\n| fixed |") == 1 and "N_adapt sweep" in md
+    assert (out / "ablate.png").stat().st_size > 5000
+    capsys.readouterr()
+    assert main(base + ["--priors", "laplace"]) == 2
+    assert "--priors must be distinct names" in capsys.readouterr().err
+    assert main(base + ["--u", "-1"]) == 2
+    assert "--u must be non-empty and >= 0" in capsys.readouterr().err
