@@ -24,9 +24,9 @@ def test_ablate_rows_tables_and_loss_falling_with_n_adapt(scored_toy, tmp_path, 
     main_rows = [r for r in rows if r["n_adapt"] == 20 and r["u"] in (0.0, 0.5)]
     assert sorted({(r["prior"], r["seed"], r["u"]) for r in main_rows}) == sorted(
         (p, s, u) for p in ("uniform", "gaussian", "fixed") for s in (0, 1) for u in (0.0, 0.5))
-    sweep = {(r["n_adapt"], r["seed"]): r["final_loss"] for r in rows if r["u"] == 0.02}
+    sweep = {(r["n_adapt"], r["seed"]): r["paired_loss"] for r in rows if r["u"] == 0.02}
     assert sorted(sweep) == [(n, s) for n in (2, 20, 60) for s in (0, 1)]
-    for s in (0, 1):  # the inversion lowers its loss with more updates
+    for s in (0, 1):  # the inversion lowers its loss (scored on the same minibatches for every row) with more updates
         assert sweep[(60, s)] < sweep[(2, s)]
     assert all(len(r["returns"]) == 1 and len(r["returns"][0]) == 2 for r in rows)  # [seeds, episodes]
     md = (out / "ablate.md").read_text()

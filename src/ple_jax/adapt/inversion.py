@@ -136,12 +136,24 @@ def make_eps_fn(planner: Planner, params: Params, ctx: Array, use: Array, dtype)
 @dataclasses.dataclass(frozen=True)
 class Adapter:
     """init(key, user_ids [U], hyper=None) -> AdaptState; adapt_chunk(state, params, data, key) ->
-    (state, {'adapt/loss': [U]}) runs cfg.chunk_size steps; user_loss(params, z_w, z_l, batch)."""
+    (state, {'adapt/loss': [U]}) runs cfg.chunk_size steps; user_loss(params, z_w, z_l, batch);
+    draw_batch(key, diffused, pairs, row) -> one row's minibatch (what user_loss takes)."""
 
     cfg: AdaptConfig
     init: Callable[..., AdaptState]
     adapt_chunk: Callable[[AdaptState, Params, AdaptData, PRNGKey], tuple[AdaptState, Metrics]]
     user_loss: Callable[..., Array]
+    draw_batch: Callable[..., tuple] = None
+
+
+def paired_loss(adapter: Adapter, params: Params, diffused: Array, pairs: WinnerLoser, z_w: Array, z_l: Array, key: PRNGKey,
+                n_batches: int = 8) -> Array:
+    """The inversion loss of R candidate PLE pairs z_w, z_l [R, d_e] of ONE user (pairs row 0), every
+    candidate on the same n_batches minibatches (same pairs, steps and noise) -> [R]. Compares
+    hyper-parameter settings without the minibatch noise of their training-loss histories."""
+    batches = jax.vmap(lambda i: adapter.draw_batch(jax.random.fold_in(key, i), diffused, pairs, 0))(jnp.arange(n_batches))
+    per = jax.vmap(lambda zw, zl: jax.vmap(lambda b: adapter.user_loss(params, zw, zl, b))(batches).mean())
+    return jax.jit(per)(jnp.asarray(z_w), jnp.asarray(z_l))
 
 
 def make_adapt(cfg: AdaptConfig, planner: Planner, schedule: Schedule) -> Adapter:
@@ -227,7 +239,7 @@ def make_adapt(cfg: AdaptConfig, planner: Planner, schedule: Schedule) -> Adapte
         state, losses = jax.lax.scan(lambda st, _: step(st, params, data, step_keys), state, None, length=cfg.chunk_size)
         return state, {"adapt/loss": losses.mean(0)}
 
-    return Adapter(cfg, jax.jit(init), jax.jit(adapt_chunk), user_loss)
+    return Adapter(cfg, jax.jit(init), jax.jit(adapt_chunk), user_loss, draw_batch)
 
 
 def check_pairs(pairs: WinnerLoser, names: list[str] | None = None) -> None:

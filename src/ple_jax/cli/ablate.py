@@ -51,6 +51,8 @@ class Ablate:
     """extra N_adapt values, run with the default prior (--adapt.prior) and u (--sample.u)"""
     u: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05, 0.1)
     """guidance weights u of the winner/loser formula (v from --sample.v)"""
+    loss_batches: int = 16
+    """minibatches (of --adapt.batch-size pairs) on which every row's final PLE pair is scored (paired_loss)"""
     episodes: int = 10
     eval_seed: int = 0
     n_steps: int = 0
@@ -75,6 +77,7 @@ def _check_static(c: Ablate) -> None:
     require(not unknown and len(c.priors) > 0 and len(set(c.priors)) == len(c.priors), f"--priors must be distinct names of {PRIORS}, got {list(c.priors)}")
     require(c.seeds >= 1 and c.n_adapt >= 1 and all(n >= 1 for n in c.n_adapt_sweep), "--seeds, --n-adapt and --n-adapt-sweep values must be >= 1")
     require(len(c.u) > 0 and all(u >= 0 for u in c.u), f"--u must be non-empty and >= 0, got {list(c.u)}")
+    require(c.loss_batches >= 1, f"--loss-batches must be >= 1, got {c.loss_batches}")
     require(c.episodes >= 1 and c.n_steps >= 0 and c.chunk_episodes >= 0, "--episodes must be >= 1, --n-steps and --chunk-episodes >= 0")
     require((c.reference_random is None) == (c.reference_expert is None), "give both --reference-random and --reference-expert, or neither")
     c.adapt.replace(n_steps=c.n_adapt).validate()
@@ -82,10 +85,12 @@ def _check_static(c: Ablate) -> None:
 
 
 def _adapt_rows(c: Ablate, pre, data, pairs, key) -> tuple[list[dict], "np.ndarray", "np.ndarray", float]:  # noqa: F821
-    """-> (rows [{prior, seed, n_adapt, loss}], z_w [R, d_e], z_l [R, d_e], wall seconds)."""
+    """-> (rows [{prior, seed, n_adapt, last_chunk_loss, paired_loss}], z_w [R, d_e], z_l [R, d_e], wall seconds)."""
     import numpy as np
 
-    from ple_jax.adapt.inversion import make_adapt
+    import jax
+
+    from ple_jax.adapt.inversion import make_adapt, paired_loss
     from ple_jax.cli.compare import fit_chunk
     from ple_jax.parallel.sweep import product_grid, sweep_adapt
 
@@ -100,10 +105,15 @@ def _adapt_rows(c: Ablate, pre, data, pairs, key) -> tuple[list[dict], "np.ndarr
         print(f"== adapting {len(grid['seed'])} grid points ({len(priors)} priors × {c.seeds} seeds), N_adapt {n}", flush=True)
         state, hist = sweep_adapt(make_adapt(cfg, planner, schedule), pre.params, data.prepared.diffused, pairs, ids, key, grid, progress=c.progress)
         for g, (p, s) in enumerate(zip(grid["prior"].tolist(), grid["seed"].tolist())):
-            rows.append({"prior": p, "seed": int(s), "n_adapt": n, "final_loss": float(hist[-1, g, 0])})
+            rows.append({"prior": p, "seed": int(s), "n_adapt": n, "last_chunk_loss": float(hist[-1, g, 0])})
         zw.append(np.asarray(state.z_w)[:, 0])
         zl.append(np.asarray(state.z_l)[:, 0])
-    return rows, np.concatenate(zw), np.concatenate(zl), time.perf_counter() - t0
+    zw, zl = np.concatenate(zw), np.concatenate(zl)
+    loss = paired_loss(make_adapt(c.adapt, planner, schedule), pre.params, data.prepared.diffused, pairs, zw, zl, jax.random.PRNGKey(c.seed + 1),
+                       c.loss_batches)
+    for r, l in zip(rows, np.asarray(loss).tolist()):
+        r["paired_loss"] = l
+    return rows, zw, zl, time.perf_counter() - t0
 
 
 def run_ablate(c: Ablate) -> dict:
@@ -221,14 +231,15 @@ def format_markdown(doc: dict) -> str:
     cell = {(r["prior"], r["u"]): f"{r['mean']:.1f} ± {r['se']:.1f}" for r in g}
     lines = [f"**{doc['task']}**, N_query {doc['n_query']}, N_adapt {c['n_adapt']}, {c['seeds']} adaptation seed(s), "
              f"{c['episodes']} episodes per row; {what} (mean ± s.e. over seeds) by prior (rows) and u (columns).", "",
-             "| prior | " + " | ".join(f"u = {u:g}" for u in us) + " |", "|---|" + "---|" * len(us)]
-    lines += [f"| {p} | " + " | ".join(cell.get((p, u), "—") for u in us) + " |" for p in priors]
+             "| prior | " + " | ".join(f"u = {u:g}" for u in us) + " | inversion loss (paired) |", "|---|" + "---|" * (len(us) + 1)]
+    loss = {p: [r["paired_loss"] for r in main if r["prior"] == p and r["u"] == us[0]] for p in priors}
+    lines += [f"| {p} | " + " | ".join(cell.get((p, u), "—") for u in us) + f" | {sum(loss[p]) / len(loss[p]):.4f} |" for p in priors]
     sweep = [r for r in doc["rows"] if r["u"] == c["sample"]["u"] and r["prior"] == c["adapt"]["prior"]]
     if len({r["n_adapt"] for r in sweep}) > 1:
-        lines += ["", f"N_adapt sweep (prior {c['adapt']['prior']}, u = {c['sample']['u']:g}):", "", "| N_adapt | " + what + " | final loss |", "|---|---|---|"]
+        lines += ["", f"N_adapt sweep (prior {c['adapt']['prior']}, u = {c['sample']['u']:g}):", "", "| N_adapt | " + what + " | inversion loss (paired) |", "|---|---|---|"]
         loss = {}
         for r in sweep:
-            loss.setdefault(r["n_adapt"], []).append(r["final_loss"])
+            loss.setdefault(r["n_adapt"], []).append(r["paired_loss"])
         for r in sorted(group_over_seeds(sweep, ("n_adapt",)), key=lambda r: r["n_adapt"]):
             lines.append(f"| {r['n_adapt']} | {r['mean']:.1f} ± {r['se']:.1f} | {sum(loss[r['n_adapt']]) / len(loss[r['n_adapt']]):.4f} |")
     return "\n".join(lines) + "\n"
