@@ -1,0 +1,120 @@
+"""ple_jax.qd: the feet-contact descriptor on known poses, and MAP-Elites (QDax) with the committed SAC walker
+policy as the seed genotype on a cheap walker-shaped env (pure JAX: an MJX walker compile costs minutes on
+CI's CPU; the real task runs in `ple-jax qd train`): it fills cells, a killed run resumes to the
+uninterrupted result, and the export is a loadable D4RL file whose infos name each step's cell."""
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import Env, State
+from flax import struct
+
+from ple_jax.qd.map_elites import QDConfig, export_dataset, feet_contact, load_repertoire, plot_coverage, train_qd
+
+
+def pose(z=1.2, pitch=0.0, right=(0.0, 0.0), left=(0.0, 0.0)):
+    """walker2d obs [17] with torso height z, pitch, (thigh, knee) angles of each leg, zero velocities."""
+    o = np.zeros(17, np.float32)
+    o[0], o[1], o[2], o[3], o[5], o[6] = z, pitch, right[0], right[1], left[0], left[1]
+    return o
+
+
+def test_feet_contact_on_known_poses():
+    # standing straight at z = 1.2: both ankles 1.2 − 0.2 − 0.45 − 0.5 = 0.05 m high, on the ground
+    stand = np.stack([pose()] * 4)
+    np.testing.assert_allclose(feet_contact(jnp.asarray(stand), jnp.ones(4), 0.08), [1.0, 1.0])
+    # right knee bent by 90°: the right shin is horizontal, its ankle 0.5 m above the left one
+    lifted = np.stack([pose(right=(0.0, 1.5708))] * 2 + [pose()] * 2)
+    np.testing.assert_allclose(feet_contact(jnp.asarray(lifted), jnp.ones(4), 0.08), [0.5, 1.0], atol=1e-6)
+    # steps after the episode ended don't count
+    np.testing.assert_allclose(feet_contact(jnp.asarray(lifted), jnp.asarray([1.0, 0, 0, 0]), 0.08), [0.0, 1.0])
+
+
+@struct.dataclass
+class Pipe:
+    qpos: jax.Array  # [9]
+    qvel: jax.Array  # [9]
+
+
+class ToyWalker(Env):
+    """Walker2d-shaped (obs 17, action 6) kinematic toy: joint angles follow the actions; reward favours
+    moving the first joint; never terminates. Compiles in a second."""
+
+    episode_length = 12
+
+    @property
+    def observation_size(self):
+        return 17
+
+    @property
+    def action_size(self):
+        return 6
+
+    @property
+    def backend(self):
+        return "toy"
+
+    def _obs(self, q, v):
+        return jnp.concatenate([q[1:], v])
+
+    def reset(self, rng):
+        q = jnp.zeros(9).at[1].set(1.2) + 0.01 * jax.random.normal(rng, (9,))
+        p = Pipe(q, jnp.zeros(9))
+        z = jnp.zeros(())
+        return State(pipeline_state=p, obs=self._obs(q, p.qvel), reward=z, done=z, metrics={}, info={})
+
+    def step(self, state, action):
+        p = state.pipeline_state
+        v = p.qvel.at[3:].set(action)
+        q = p.qpos.at[3:].add(0.2 * action)
+        return state.replace(pipeline_state=Pipe(q, v), obs=self._obs(q, v), reward=action[0] - 0.1 * jnp.sum(action**2), done=jnp.zeros(()))
+
+
+TOY = ToyWalker()  # one instance: train_qd caches its compiled programs per (config, env)
+CFG = QDConfig(iterations=4, batch_size=8, grid=4, episode_length=12, init_sigma=0.5, iso_sigma=0.2, line_sigma=0.2, checkpoint_every=2)
+
+
+@pytest.fixture(scope="module")
+def qd_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("qd")
+    full = train_qd(CFG, d / "full", progress=False, env=TOY)
+    return d, full
+
+
+def test_map_elites_fills_cells_and_a_killed_run_resumes_to_the_same_repertoire(qd_run):
+    d, full = qd_run
+    assert full["filled"] >= 2 and np.isfinite(full["max_fitness"])  # the perturbed seed policies differ in gait
+    cut = train_qd(CFG, d / "cut", progress=False, stop_after=1, env=TOY)  # "killed" after iteration 1 (checkpoint at 0)
+    resumed = train_qd(CFG, d / "cut", progress=False, env=TOY)  # resumes from iteration 0
+    assert cut["filled"] <= resumed["filled"]
+    a, cfg_a, it_a = load_repertoire(d / "full")
+    b, _, it_b = load_repertoire(d / "cut")
+    assert it_a == it_b == 4 and cfg_a.grid == 4
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    with pytest.raises(Exception, match="another config"):
+        train_qd(CFG.__class__(**{**CFG.__dict__, "grid": 5}), d / "cut", progress=False, env=TOY)
+
+
+def test_export_writes_a_d4rl_file_whose_infos_name_each_steps_cell(qd_run, tmp_path):
+    from ple_jax.data.d4rl import load_d4rl
+
+    d, full = qd_run
+    out = tmp_path / "walker-qd.hdf5"
+    s = export_dataset(d / "full", out, episodes=10, env=TOY)
+    assert s["episodes"] == 10 and s["transitions"] == 10 * 12 and not out.with_name(out.name + ".tmp").exists()
+    data, report = load_d4rl(out, horizon=4)
+    assert data.episodes.num_episodes == 10
+    payload, _, _ = load_repertoire(d / "full")
+    fit = np.asarray(payload["fitnesses"])
+    with h5py.File(out) as f:
+        cells = f["infos/cell"][:]
+        desc = f["infos/descriptor"][:]
+        assert cells.shape == (120,) and desc.shape == (120, 2)
+        assert np.isfinite(fit[cells]).all() and (fit[cells] >= s["min_return"]).all()  # only filled cells at or above the floor
+        np.testing.assert_array_equal(desc, np.asarray(payload["descriptors"])[cells])
+        assert f["qpos"].shape == (120, 9) if "qpos" in f else f["infos/qpos"].shape == (120, 9)
+    plot_coverage(payload, QDConfig(grid=4), tmp_path / "c.png")
+    assert (tmp_path / "c.png").stat().st_size > 3000
