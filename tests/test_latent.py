@@ -76,6 +76,8 @@ def test_latent_command_writes_report_and_plot(scored_toy, tmp_path, capsys):
     assert set(doc["report"]) == {"z", "z_at_init", "pooled_features"}
     # returns are the summed eastward velocity: the pooled features carry them almost linearly
     assert doc["report"]["pooled_features"]["probe_r2"] > 0.5
+    cond = doc["conditioning"]  # the untrained planner's loss moves with z (its conditioning is random, not ignored)
+    assert cond["pairs"] > 0 and cond["relative_spread"] > 0 and cond["z_random_max"] >= cond["z_random_mean"]
     assert "probe R²" in capsys.readouterr().out
     assert main(argv[:-4] + ["--max-episodes", "5"]) == 2
     assert "--max-episodes must be >= 20" in capsys.readouterr().err

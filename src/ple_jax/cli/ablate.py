@@ -233,7 +233,7 @@ def format_markdown(doc: dict) -> str:
              f"{c['episodes']} episodes per row; {what} (mean ± s.e. over seeds) by prior (rows) and u (columns).", "",
              "| prior | " + " | ".join(f"u = {u:g}" for u in us) + " | inversion loss (paired) |", "|---|" + "---|" * (len(us) + 1)]
     loss = {p: [r["paired_loss"] for r in main if r["prior"] == p and r["u"] == us[0]] for p in priors}
-    lines += [f"| {p} | " + " | ".join(cell.get((p, u), "—") for u in us) + f" | {sum(loss[p]) / len(loss[p]):.4f} |" for p in priors]
+    lines += [f"| {p} | " + " | ".join(cell.get((p, u), "—") for u in us) + f" | {sum(loss[p]) / len(loss[p]):.5f} |" for p in priors]
     sweep = [r for r in doc["rows"] if r["u"] == c["sample"]["u"] and r["prior"] == c["adapt"]["prior"]]
     if len({r["n_adapt"] for r in sweep}) > 1:
         lines += ["", f"N_adapt sweep (prior {c['adapt']['prior']}, u = {c['sample']['u']:g}):", "", "| N_adapt | " + what + " | inversion loss (paired) |", "|---|---|---|"]
@@ -241,7 +241,7 @@ def format_markdown(doc: dict) -> str:
         for r in sweep:
             loss.setdefault(r["n_adapt"], []).append(r["paired_loss"])
         for r in sorted(group_over_seeds(sweep, ("n_adapt",)), key=lambda r: r["n_adapt"]):
-            lines.append(f"| {r['n_adapt']} | {r['mean']:.1f} ± {r['se']:.1f} | {sum(loss[r['n_adapt']]) / len(loss[r['n_adapt']]):.4f} |")
+            lines.append(f"| {r['n_adapt']} | {r['mean']:.1f} ± {r['se']:.1f} | {sum(loss[r['n_adapt']]) / len(loss[r['n_adapt']]):.5f} |")
     return "\n".join(lines) + "\n"
 
 

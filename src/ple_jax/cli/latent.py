@@ -39,6 +39,40 @@ class Latent:
     reference_random: float | None = None
     reference_expert: float | None = None
     step: int | None = None
+    loss_batches: int = 16
+    """minibatches (32 pairs each) of the conditioning-sensitivity check"""
+
+
+def conditioning_sensitivity(pre, episodes, z_dataset, seed: int, n_batches: int, n_random: int = 16) -> dict:
+    """How much the planner's denoising loss depends on z: the inversion loss (adapt.paired_loss: winner
+    segments under z_w, loser segments under z_l, the same minibatches for every candidate) of 50 scripted-
+    teacher pairs' segments with z_w = z_l = the centre 0.5, = f(τ_full) of dataset episodes, = uniform random
+    z. A planner that ignores its conditioning gives the same loss for all of them."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from ple_jax.adapt.inversion import make_adapt, paired_loss
+    from ple_jax.baselines.base import make_data
+    from ple_jax.config import AdaptConfig
+    from ple_jax.data.labels import to_winner_loser
+    from ple_jax.data.teacher import scripted_teacher
+
+    mcfg = pre.trainer.model_cfg
+    pairs = to_winner_loser([scripted_teacher(seed, episodes, 50, mcfg.horizon)])
+    data = make_data(pre, episodes)
+    adapter = make_adapt(AdaptConfig(batch_size=32), pre.trainer.planner, pre.trainer.schedule)
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(z_dataset.shape[0], size=min(n_random, z_dataset.shape[0]), replace=False)
+    cands = {"centre": np.full((1, mcfg.d_e), 0.5), "dataset": z_dataset[pick], "random": rng.uniform(size=(n_random, mcfg.d_e))}
+    key = jax.random.PRNGKey(seed + 1)
+    loss = {k: np.asarray(paired_loss(adapter, pre.params, data.prepared.diffused, pairs, jnp.asarray(v, jnp.float32),
+                                      jnp.asarray(v, jnp.float32), key, n_batches)) for k, v in cands.items()}
+    every = np.concatenate(list(loss.values()))
+    return {"pairs": int(np.asarray(pairs.valid).sum()), "z_centre": float(loss["centre"][0]),
+            "z_dataset_mean": float(loss["dataset"].mean()), "z_dataset_min": float(loss["dataset"].min()), "z_dataset_max": float(loss["dataset"].max()),
+            "z_random_mean": float(loss["random"].mean()), "z_random_max": float(loss["random"].max()),
+            "relative_spread": float((every.max() - every.min()) / loss["centre"][0])}
 
 
 def run_latent(c: Latent) -> dict:
@@ -81,6 +115,7 @@ def run_latent(c: Latent) -> dict:
     z0 = np.asarray(episode_embeddings(planner, initial_encoder(planner, prepared, jax.random.PRNGKey(c.seed)), prepared))
     pooled = np.asarray(episode_means(prepared.context))
     numbers = latent_report(z, scores, {"z_at_init": z0, "pooled_features": pooled}, k=c.neighbours)
+    conditioning = conditioning_sensitivity(pre, d4rl.episodes, z, c.seed, c.loss_batches)
     xy = tsne_2d(z, seed=c.seed, perplexity=c.perplexity)
     out = Path(c.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -103,6 +138,7 @@ def run_latent(c: Latent) -> dict:
         "z": z.tolist(),
         "tsne": xy.tolist(),
         "report": numbers,
+        "conditioning": conditioning,
         "config": {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(c).items()},
         "seconds": time.time() - t0,
     }
@@ -111,6 +147,10 @@ def run_latent(c: Latent) -> dict:
     print(f"{'features':<16} {'dims':>4} {'probe R²':>9} {'kNN ρ':>7}")
     for name, r in numbers.items():
         print(f"{name:<16} {r['dims']:>4} {r['probe_r2']:>9.3f} {r['knn_spearman']:>7.3f}")
+    cd = conditioning
+    print(f"denoising loss of {cd['pairs']} teacher pairs' segments under z: centre {cd['z_centre']:.5f}, dataset f(τ_full) "
+          f"{cd['z_dataset_mean']:.5f} (range {cd['z_dataset_min']:.5f}–{cd['z_dataset_max']:.5f}), uniform random {cd['z_random_mean']:.5f}; "
+          f"spread {100 * cd['relative_spread']:.2f} % of the centre's")
     print(f"-> {out}/latent.json, {out}/latent.png")
     return doc
 
