@@ -42,26 +42,47 @@ def test_table_has_one_row_per_method_and_every_column():
     assert len(table) == 4 and all(l.count("|") == len(COLUMNS) + 1 for l in table)
 
 
-def test_compare_runs_end_to_end_and_short_runs_fit_one_chunk(scored_toy, tmp_path):
-    """The happy path on a toy point-mass checkpoint with the two cheapest methods: N_adapt 7 is below the
-    default chunk (100) and runs exactly 7 updates in one chunk."""
+def test_compare_runs_end_to_end_scores_people_closed_loop_and_short_runs_fit_one_chunk(scored_toy, tmp_path):
+    """The happy path on a toy point-mass checkpoint with the two cheapest methods and two simulated people's
+    labels (--people): N_adapt 7 is below the default chunk (100) and runs exactly 7 updates in one chunk; each
+    person's closed-loop utility is their own weights on their own episodes' features (eastbound = +eastward,
+    westbound = −eastward)."""
     import json
 
-    data, run, _ = scored_toy
+    import jax.numpy as jnp
+    import numpy as np
+
+    from ple_jax.data.labels import PreferenceLabels, save_labels
+
+    data, run, returns = scored_toy
+    rng = np.random.default_rng(0)
+    lengths = np.full(40, 20)  # every toy episode has at least 20 steps; segments of H = 8
+    users = {}
+    for name in ("eastbound", "westbound"):
+        e1, e2 = rng.integers(0, 40, 10), rng.integers(0, 40, 10)
+        s1, s2 = rng.integers(0, lengths[e1] - 8 + 1), rng.integers(0, lengths[e2] - 8 + 1)
+        users[name] = PreferenceLabels(*(jnp.asarray(x) for x in (e1, s1, e2, s2)), label=jnp.asarray(rng.integers(0, 2, 10).astype(np.float32)))
+    save_labels(tmp_path / "people.json", users, 8)
     out = tmp_path / "cmp"
     argv = ["compare", "--checkpoint", str(run), "--dataset", str(data), "--task", "pointmass", "--out", str(out),
-            "--teacher-queries", "12", "--methods", "ple", "diffuser", "--n-adapt", "7", "--adapt.batch-size", "4",
-            "--episodes", "2", "--n-steps", "8", "--sample.n-steps", "2", "--reference-random", "0", "--reference-expert", "1",
-            "--no-progress"]
+            "--labels", str(tmp_path / "people.json"), "--people", "--methods", "ple", "diffuser", "--n-adapt", "7",
+            "--adapt.batch-size", "4", "--episodes", "2", "--n-steps", "16", "--sample.n-steps", "2",
+            "--reference-random", "0", "--reference-expert", "1", "--no-progress"]
     assert main(argv) == 0
     doc = json.loads((out / "compare.json").read_text())
     rows = {r["method"]: r for r in doc["rows"]}
-    assert list(rows) == ["ple", "diffuser"] and doc["n_query"] == 12
+    assert list(rows) == ["ple", "diffuser"] and doc["n_query"] == 10 and doc["users"] == ["eastbound", "westbound"] and doc["complete"]
     assert rows["ple"]["adapt_updates"] == 7 and len(rows["ple"]["adapt_chunk_s"]) == 1
     assert rows["ple"]["trainable_params_per_user"] == 2 * 4 and rows["ple"]["bytes_per_user"] == 2 * 4 * 4  # z_w, z_l [d_e = 4] float32
     assert rows["diffuser"]["trainable_params_per_user"] == 0 and rows["diffuser"]["adapt_updates"] == 0
     for name in rows:
         res = json.loads((out / "results" / f"{name}.json").read_text())
-        assert res["method"] == name and res["summary"]["episodes"] == 2
-    table = [l for l in (out / "compare.md").read_text().splitlines() if l.startswith("| ple") or l.startswith("| diffuser")]
-    assert len(table) == 2
+        assert res["method"] == name and res["summary"]["episodes"] == 4
+        for person, sign in (("eastbound", 1.0), ("westbound", -1.0)):
+            crit = res["users"][person]["criteria"]
+            np.testing.assert_allclose(crit["utility"]["per_episode"], sign * np.asarray(crit["feature/eastward"]["per_episode"]), rtol=1e-5, atol=1e-6)
+            assert rows[name]["people_utility"][person]["episodes"] == 2
+            np.testing.assert_allclose(rows[name]["people_utility"][person]["mean"], crit["utility"]["mean"], rtol=1e-6)
+    md = (out / "compare.md").read_text()
+    assert len([l for l in md.splitlines() if l.startswith("| ple") or l.startswith("| diffuser")]) == 2
+    assert "| eastbound |" in md and "| westbound |" in md

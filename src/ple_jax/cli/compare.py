@@ -74,6 +74,9 @@ class Compare:
     reference_expert: float | None = None
     step: int | None = None
     """checkpoint step (default: latest)"""
+    people: bool = False
+    """users of --labels are simulated people (label/people.py, by name): also score each user's executed
+    episodes with that person's own utility (closed loop; the 'people_utility' of each row)"""
     seed: int = 0
     progress: bool = True
 
@@ -187,6 +190,12 @@ def run_compare(c: Compare) -> dict:
     data = make_data(pre, episodes, d4rl.terminated)
     eval_cfg = EvalConfig(episodes=c.episodes, seeds=tuple(range(c.seed, c.seed + c.seeds)), n_steps=c.n_steps,
                           chunk_episodes=c.chunk_episodes, progress=c.progress)
+    criteria = None
+    if c.people:
+        from ple_jax.label.people import people_criteria
+
+        require(c.labels is not None, "--people needs --labels from simulated people (e.g. `ple-jax label-export` of a label-simulate run)")
+        criteria = people_criteria(task, names, np.asarray(episodes.observations), np.asarray(episodes.lengths), horizon)
     configs = method_configs(c)
     out = Path(c.out)
     (out / "results").mkdir(parents=True, exist_ok=True)
@@ -200,7 +209,7 @@ def run_compare(c: Compare) -> dict:
         jax.block_until_ready(jax.tree_util.tree_leaves(method.eval_state(state)))
         adapt_s = time.perf_counter() - t0
         agent = method.agent(pre, state) if name == "pt_iql" else method.agent(pre, state, c.replan_every)
-        run = run_evaluation(env, agent, method.eval_state(state), eval_cfg)
+        run = run_evaluation(env, agent, method.eval_state(state), eval_cfg, criteria=criteria)
         doc = results_from_run(run, names, task, name, reference, eval_cfg, config={"checkpoint": str(c.checkpoint), "labels": label_source,
                                "method": _jsonable(configs[name])}, n_query=c.n_query or None)
         write_results(out / "results" / f"{name}.json", doc)
@@ -225,32 +234,44 @@ def run_compare(c: Compare) -> dict:
             # mean over users of the last 10 % of each metric's history (e.g. dpo/implicit_accuracy per step)
             "final_metrics": {k: _tail_mean(v) for k, v in state.metrics.items() if k != "time/chunk_s"},
         }
+        if criteria is not None:  # each person's own utility of their executed episodes (NaN: no full segment)
+            row["people_utility"] = {n: _nan_mean_se(run.criteria["utility"][i]) for i, n in enumerate(names)}
         rows.append(row)
         print(format_table(rows[-1:]), flush=True)
-    doc = {
-        "format": FORMAT,
-        "task": task,
-        "n_query": c.n_query or int(pairs.valid.shape[1]),
-        "users": names,
-        "labels": label_source,
-        "checkpoint": str(c.checkpoint),
-        "checkpoint_step": pre.step,
-        "dataset": str(c.dataset),
-        "reference": None if reference is None else {"random": reference.random, "expert": reference.expert, "source": reference.source},
-        "eval": {"episodes": c.episodes, "seeds": list(eval_cfg.seeds), "n_steps": c.n_steps, "replan_every": c.replan_every},
-        "config": _jsonable(dataclasses.asdict(c)),
-        "rows": rows,
-        "device": str(jax.devices()[0]),
-        "backend": jax.default_backend(),
-        "jax_version": jax.__version__,
-    }
-    write_json_atomic(out / "compare.json", doc)
-    md = format_markdown(doc)
-    (out / "compare.md").write_text(md)
+        doc = {
+            "format": FORMAT,
+            "task": task,
+            "n_query": c.n_query or int(pairs.valid.shape[1]),
+            "users": names,
+            "labels": label_source,
+            "checkpoint": str(c.checkpoint),
+            "checkpoint_step": pre.step,
+            "dataset": str(c.dataset),
+            "reference": None if reference is None else {"random": reference.random, "expert": reference.expert, "source": reference.source},
+            "eval": {"episodes": c.episodes, "seeds": list(eval_cfg.seeds), "n_steps": c.n_steps, "replan_every": c.replan_every},
+            "config": _jsonable(dataclasses.asdict(c)),
+            "rows": rows,
+            "complete": len(rows) == len(c.methods),  # rewritten after every method: a killed run keeps its finished rows
+            "device": str(jax.devices()[0]),
+            "backend": jax.default_backend(),
+            "jax_version": jax.__version__,
+        }
+        write_json_atomic(out / "compare.json", doc)
+        md = format_markdown(doc)
+        (out / "compare.md").write_text(md)
     print()
     print(md)
     print(f"-> {out}/compare.json, {out}/compare.md, {out}/results/")
     return doc
+
+
+def _nan_mean_se(x) -> dict:
+    import numpy as np
+
+    v = np.asarray(x, np.float64).reshape(-1)
+    v = v[np.isfinite(v)]
+    return {"mean": float(v.mean()) if v.size else None, "se": float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else None,
+            "episodes": int(v.size)}
 
 
 def _tail_mean(v) -> float:
@@ -311,7 +332,18 @@ def format_markdown(doc: dict) -> str:
     lines += ["", "adapt wall s: adaptation of all users incl. compilation; s / update: steady-state wall seconds per update of all "
               "users (from the chunk times); memory / user (kept): what a user's policy needs beyond the shared planner; "
               "train state / user: an estimate, 4 × the trainable bytes (parameters, gradient, Adam's two moments)."]
+    if all("people_utility" in r for r in doc["rows"]):
+        lines += ["", "Each simulated person's own utility of their executed episodes (closed loop; mean ± s.e. over episodes):", "",
+                  "| person | " + " | ".join(r["method"] for r in doc["rows"]) + " |", "|---|" + "---|" * len(doc["rows"])]
+        for n in doc["users"]:
+            lines.append(f"| {n} | " + " | ".join(_fmt2(r["people_utility"][n]) for r in doc["rows"]) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _fmt2(cell: dict) -> str:
+    if cell["mean"] is None:
+        return "n/a (no full segment)"
+    return f"{cell['mean']:.2f}" + ("" if cell["se"] is None else f" ± {cell['se']:.2f}")
 
 
 COMMANDS = {"compare": (Compare, run_compare)}

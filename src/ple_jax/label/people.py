@@ -178,6 +178,19 @@ def standardiser(features: FeatureFn, observations: np.ndarray, lengths: np.ndar
     return lambda obs: (features(obs) - mu) / sd
 
 
+def people_criteria(task: str, names, observations: np.ndarray, lengths: np.ndarray, horizon: int):
+    """Closed-loop scoring of simulated people: an evaluate.Criteria that gives user u (the person named
+    names[u]) their own utility (standardised over the dataset's segments, as when they labelled) of the
+    executed episodes, averaged over fully-alive `horizon`-step segments."""
+    from ple_jax.evaluate.criteria import user_utility_criteria
+
+    p = panel(task)
+    people = [p.person(n) for n in names]
+    users = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[q.user(0.0) for q in people])
+    scaled = standardiser(p.features, observations, lengths, horizon)
+    return user_utility_criteria(users, lambda obs, act: scaled(obs), horizon, p.feature_names)
+
+
 @functools.partial(jax.jit, static_argnums=(0,))
 def _utility(scaled: FeatureFn, weights: Array, obs: Array) -> Array:
     return utility(linear_user(weights), scaled(obs))
