@@ -22,20 +22,6 @@ def leaves(tree):
     return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
 
 
-def test_resume_equals_uninterrupted(toy, tiny_model_cfg, tiny_diffusion_cfg, tmp_path):
-    tr = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, CFG)
-    key = jax.random.PRNGKey(7)
-    full, _ = fit(tr, toy, key, run_dir=tmp_path / "full", progress=False)
-    part, _ = fit(tr, toy, key, run_dir=tmp_path / "cut", progress=False, stop_after_chunks=2)
-    assert int(part.step) == 20
-    resumed, _ = fit(tr, toy, key, run_dir=tmp_path / "cut", progress=False)
-    assert int(resumed.step) == int(full.step) == 40
-    for a, b in zip(leaves(full), leaves(resumed)):
-        np.testing.assert_array_equal(a, b)  # bit-identical on CPU
-    steps = [json.loads(l)["step"] for l in (tmp_path / "cut" / "metrics.jsonl").read_text().splitlines()]
-    assert steps == [10, 20, 30, 40]
-
-
 def test_time_budget_stops_at_a_chunk_with_a_checkpoint_and_resumes(toy, tiny_model_cfg, tiny_diffusion_cfg, tmp_path):
     from ple_jax import checkpoint as ckpt
 
@@ -48,7 +34,9 @@ def test_time_budget_stops_at_a_chunk_with_a_checkpoint_and_resumes(toy, tiny_mo
     full, _ = fit(tr, toy, key, run_dir=tmp_path / "full", progress=False)
     assert int(resumed.step) == 40
     for a, b in zip(leaves(full), leaves(resumed)):
-        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, b)  # bit-identical on CPU
+    steps = [json.loads(l)["step"] for l in (tmp_path / "cut" / "metrics.jsonl").read_text().splitlines()]
+    assert steps == [10, 20, 30, 40]  # one line per chunk, none repeated by the resume
 
 
 def test_loss_decreases_and_ema_lags(toy, tiny_model_cfg, tiny_diffusion_cfg, tmp_path):

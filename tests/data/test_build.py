@@ -215,3 +215,36 @@ def test_build_all_keeps_matching_files_and_writes_the_table(built, tmp_path):
     (tmp_path / "x.md").write_text("no markers")
     with pytest.raises(PleInputError, match="x.md: needs the markers"):
         build_all.rewrite_table(tmp_path / "x.md", "t")
+
+
+def test_rollout_writes_episodes_in_slot_order_so_lengths_are_not_biased_to_early_ends():
+    """A fake rollout program: even slots run 10-step episodes, odd slots 90-step ones (mean 50). With more
+    slots × steps than the budget, writing episodes in the order they end would fill the budget with short
+    ones (builder /1); the round-robin slot order writes slot 0's, slot 1's, … first episodes."""
+    from types import SimpleNamespace
+
+    import jax
+
+    from ple_jax.data.build import BuildConfig, _Programs, _rollout_part
+
+    cfg = BuildConfig(num_envs=8, chunk_steps=10)
+    length = np.where(np.arange(8) % 2 == 0, 10, 90)
+
+    def chunk(params, flag, state, key, reset_key, begin):
+        t0 = int(state)
+        t = t0 + np.arange(cfg.chunk_steps)[:, None]  # [T, 1] global step of each slot
+        end = (t + 1) % length[None, :] == 0  # [T, B]
+        ep_id = (t // length[None, :]).astype(np.float32)
+        tr = SimpleNamespace(obs=np.repeat(ep_id[..., None], 2, -1), action=np.zeros((10, 8, 1)), reward=np.ones((10, 8)),
+                             terminated=end, truncated=np.zeros((10, 8), bool), next_obs=np.zeros((10, 8, 2)),
+                             qpos=np.zeros((10, 8, 1)), qvel=np.zeros((10, 8, 1)))
+        return t0 + cfg.chunk_steps, tr
+
+    written = []
+    stats = _rollout_part(_Programs(0, chunk), {}, False, jax.random.PRNGKey(0), 380, cfg, written.append, None)
+    lengths = [ep["rewards"].shape[0] for ep in written]
+    # every slot's first episode in slot order, the last one cut by the budget (end order: 38 ten-step episodes)
+    assert lengths == [10, 90, 10, 90, 10, 90, 10, 70] and stats.transitions == 380 and stats.episodes == 8
+    assert all((ep["observations"][:, 0] == 0).all() for ep in written)  # episode 0 of each slot
+    assert written[-1]["timeouts"][-1] and not written[-1]["terminals"][-1]  # the budget cut is a truncation
+    assert all(ep["terminals"][-1] for ep in written[:-1]) and len(stats.returns) == 7

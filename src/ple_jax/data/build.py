@@ -24,11 +24,13 @@ Rollouts: `num_envs` env slots under `FreshAutoResetWrapper` (a fresh initial st
 inside lax.scan). One compiled program per (task, policy network, num_envs, chunk_steps) serves every
 dataset of a task: the policy's params are an argument and uniform-random actions are selected inside
 the same program. On the host each slot's steps are cut into episodes at terminals | timeouts;
-completed episodes are written in (chunk, slot) order until the budget is filled. The episode that
-crosses the budget is cut there and flagged `timeouts` (a truncation), so every episode of a file ends
-with a flag and concatenating two files never merges episodes; episodes still running in other slots
-are dropped. Host memory is bounded by num_envs x episode_length pending steps plus one chunk, not by
-the dataset size: rows go to the HDF5 file as they complete.
+completed episodes are written round-robin over the slots in each slot's own episode order (slot 0's
+first episode, slot 1's first, ..., then every slot's second, ...) until the budget is filled, so the
+episode lengths are those of the policy, not biased towards episodes that end early (_rollout_part). The
+episode that crosses the budget is cut there and flagged `timeouts` (a truncation), so every episode of a
+file ends with a flag and concatenating two files never merges episodes; other slots' episodes are
+dropped. Host memory holds the finished episodes that wait for their turn and the running ones (a few
+chunks of num_envs slots), not the dataset: rows go to the HDF5 file as they are written.
 
 File layout (D4RL v2, dtypes as TFDS's d4rl_mujoco_*/v2 catalog lists them):
 
@@ -56,6 +58,7 @@ uninterrupted build (tests/faults/test_crash_resume.py). A part cut by the kill 
 
 from __future__ import annotations
 
+import collections
 import functools
 import hashlib
 import json
@@ -75,7 +78,7 @@ from flax import struct
 
 from ple_jax.errors import PleInputError, require
 
-BUILDER_VERSION = "ple_jax.data.build/1"
+BUILDER_VERSION = "ple_jax.data.build/2"  # /2: episodes in per-slot order (unbiased lengths)
 TASKS = ("hopper", "walker2d", "halfcheetah")
 KINDS = ("random", "medium", "medium-replay", "medium-expert", "expert")
 DATASETS = tuple(f"{t}-{k}" for t in TASKS for k in KINDS)
@@ -266,13 +269,22 @@ class PartStats(NamedTuple):
 
 
 def _rollout_part(progs: _Programs, params, use_random: bool, key, budget: int, cfg: BuildConfig, sink, bar) -> PartStats:
-    """Roll out until `budget` transitions are handed to sink(dict of file key -> rows), in (chunk, slot) order."""
+    """Roll out until `budget` transitions are handed to sink(dict of file key -> rows).
+
+    Episodes are written round-robin over the slots in the order of each slot's own episodes (slot 0's
+    first, slot 1's first, ..., slot 0's second, ...), waiting for a slot whose next episode is still
+    running. Every slot's k-th episode is an independent draw of the policy's episode distribution, so any
+    prefix of this order is an unbiased sample of it. (Writing episodes in the order they *end* would fill a
+    budget with the episodes that end first, i.e. the short ones, when num_envs × episode length exceeds the
+    budget: builder /1 did that, which on a GPU's 2048 slots gave a 200k hopper set of falls.)"""
     # Plain, non-weak arrays: params_template holds a Python float where snapshots hold float32, and
     # any difference in leaf types would compile the chunk program again.
     params = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), params)
     reset_key, act_key = jax.random.split(key)
     state, flag = progs.placeholder, jnp.asarray(use_random)
     pending: list[dict | None] = [None] * cfg.num_envs
+    done: list[collections.deque] = [collections.deque() for _ in range(cfg.num_envs)]  # finished, not yet written
+    turn = 0  # the slot whose next episode is written next
     written, episodes, returns, c = 0, 0, [], 0
     while written < budget:
         state, tr = progs.chunk(params, flag, state, jax.random.fold_in(act_key, c), reset_key, jnp.asarray(c == 0))
@@ -283,27 +295,26 @@ def _rollout_part(progs: _Programs, params, use_random: bool, key, budget: int, 
             seq = {k: v[:, b] for k, v in host.items()}
             if pending[b] is not None:
                 seq = {k: np.concatenate([pending[b][k], seq[k]]) for k in seq}
-            ends = np.flatnonzero(seq["terminals"] | seq["timeouts"])
             start = 0
-            for e in ends:
-                length = int(e) + 1 - start
-                take = min(length, budget - written)
-                ep = {k: v[start : start + take] for k, v in seq.items()}
-                if take < length:  # the budget cuts this episode: a truncation
-                    ep["terminals"] = ep["terminals"].copy()
-                    ep["timeouts"] = ep["timeouts"].copy()
-                    ep["terminals"][-1], ep["timeouts"][-1] = False, True
-                else:
-                    returns.append(float(ep["rewards"].sum(dtype=np.float64)))
-                sink(ep)
-                episodes += 1
-                written += take
+            for e in np.flatnonzero(seq["terminals"] | seq["timeouts"]):
+                done[b].append({k: v[start : int(e) + 1] for k, v in seq.items()})
                 start = int(e) + 1
-                if written == budget:
-                    break
-            if written == budget:
-                break
             pending[b] = {k: v[start:] for k, v in seq.items()}
+        while written < budget and done[turn]:
+            ep = done[turn].popleft()
+            length = ep["rewards"].shape[0]
+            take = min(length, budget - written)
+            if take < length:  # the budget cuts this episode: a truncation
+                ep = {k: v[:take] for k, v in ep.items()}
+                ep["terminals"] = ep["terminals"].copy()
+                ep["timeouts"] = ep["timeouts"].copy()
+                ep["terminals"][-1], ep["timeouts"][-1] = False, True
+            else:
+                returns.append(float(ep["rewards"].sum(dtype=np.float64)))
+            sink(ep)
+            episodes += 1
+            written += take
+            turn = (turn + 1) % cfg.num_envs
         if bar is not None:
             bar.update(written - before)
     return PartStats(written, episodes, returns)
