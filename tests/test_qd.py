@@ -73,18 +73,28 @@ class ToyWalker(Env):
 
 
 TOY = ToyWalker()  # one instance: train_qd caches its compiled programs per (config, env)
-CFG = QDConfig(iterations=4, batch_size=8, grid=4, episode_length=12, init_sigma=0.5, iso_sigma=0.2, line_sigma=0.2, checkpoint_every=2)
 
 
 @pytest.fixture(scope="module")
 def qd_run(tmp_path_factory):
+    """A full run seeded from a small SAC-shaped snapshot written here (16 × 16: the committed 256 × 256 walker
+    policy compiles for longer; `ple-jax qd train` on the real MJX walker was smoke-run by hand)."""
+    from ple_jax.behavior.config import PolicyNetwork
+    from ple_jax.behavior.snapshots import SnapshotWriter, params_template
+
     d = tmp_path_factory.mktemp("qd")
-    full = train_qd(CFG, d / "full", progress=False, env=TOY)
-    return d, full
+    net = PolicyNetwork(17, 6, (16, 16), True)
+    writer = SnapshotWriter(d / "policy", net, {"task": "walker2d"}, 1 / 3)
+    writer.record_eval({"env_steps": 0, "eval_return": 0.0})
+    writer.add(params_template(net), {"env_steps": 0, "eval_return": 0.0})
+    cfg = QDConfig(policies=str(d / "policy"), iterations=4, batch_size=8, grid=4, episode_length=12, init_sigma=0.5, iso_sigma=0.2,
+                   line_sigma=0.2, checkpoint_every=2)
+    full = train_qd(cfg, d / "full", progress=False, env=TOY)
+    return d, full, cfg
 
 
 def test_map_elites_fills_cells_and_a_killed_run_resumes_to_the_same_repertoire(qd_run):
-    d, full = qd_run
+    d, full, CFG = qd_run
     assert full["filled"] >= 2 and np.isfinite(full["max_fitness"])  # the perturbed seed policies differ in gait
     cut = train_qd(CFG, d / "cut", progress=False, stop_after=1, env=TOY)  # "killed" after iteration 1 (checkpoint at 0)
     resumed = train_qd(CFG, d / "cut", progress=False, env=TOY)  # resumes from iteration 0
@@ -101,7 +111,7 @@ def test_map_elites_fills_cells_and_a_killed_run_resumes_to_the_same_repertoire(
 def test_export_writes_a_d4rl_file_whose_infos_name_each_steps_cell(qd_run, tmp_path):
     from ple_jax.data.d4rl import load_d4rl
 
-    d, full = qd_run
+    d, full, _ = qd_run
     out = tmp_path / "walker-qd.hdf5"
     s = export_dataset(d / "full", out, episodes=10, env=TOY)
     assert s["episodes"] == 10 and s["transitions"] == 10 * 12 and not out.with_name(out.name + ".tmp").exists()
