@@ -3,8 +3,6 @@
 
 import json
 
-import numpy as np
-
 from ple_jax.cli import main
 
 

@@ -4,7 +4,6 @@ command writes a report and a plot from a checkpoint and a dataset."""
 
 import json
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

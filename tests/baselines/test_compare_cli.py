@@ -5,8 +5,6 @@ compiles every method and an MJX rollout per method (minutes on the 2-core CI ma
 
 import re
 
-import pytest
-
 from ple_jax.cli import main
 from ple_jax.cli.compare import COLUMNS, format_markdown, format_table
 

@@ -143,7 +143,7 @@ class Adapter:
     init: Callable[..., AdaptState]
     adapt_chunk: Callable[[AdaptState, Params, AdaptData, PRNGKey], tuple[AdaptState, Metrics]]
     user_loss: Callable[..., Array]
-    draw_batch: Callable[..., tuple] = None
+    draw_batch: Callable[..., tuple]
 
 
 def paired_loss(adapter: Adapter, params: Params, diffused: Array, pairs: WinnerLoser, z_w: Array, z_l: Array, key: PRNGKey,

@@ -84,7 +84,7 @@ def _check_static(c: Ablate) -> None:
     c.sample.validate()
 
 
-def _adapt_rows(c: Ablate, pre, data, pairs, key) -> tuple[list[dict], "np.ndarray", "np.ndarray", float]:  # noqa: F821
+def _adapt_rows(c: Ablate, pre, data, pairs, key) -> tuple:
     """-> (rows [{prior, seed, n_adapt, last_chunk_loss, paired_loss}], z_w [R, d_e], z_l [R, d_e], wall seconds)."""
     import numpy as np
 

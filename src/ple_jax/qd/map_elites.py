@@ -162,7 +162,7 @@ def _built(cfg: QDConfig, env):
     return env, me, centroids, population(policy0), snap, jax.jit(me.update), jax.jit(me.init)
 
 
-def _payload(rep, emitter_state=None) -> dict:
+def _payload(rep) -> dict:
     return {"genotypes": rep.genotypes, "fitnesses": rep.fitnesses, "descriptors": rep.descriptors, "centroids": rep.centroids}
 
 
@@ -182,7 +182,7 @@ def train_qd(cfg: QDConfig, run_dir: str | Path, progress: bool = True, stop_aft
     if mngr.latest_step() is not None:
         start, meta = ckpt.read_meta(mngr)
         ckpt.check_same(meta["qd"], cfg.identity(), str(run_dir))
-        template = jax.eval_shape(lambda: _payload(*me.init(init, centroids, jax.random.PRNGKey(0))[:2]))
+        template = jax.eval_shape(lambda: _payload(me.init(init, centroids, jax.random.PRNGKey(0))[0]))
         p = ckpt.restore(mngr, start, template)
         rep = MapElitesRepertoire(genotypes=p["genotypes"], fitnesses=p["fitnesses"], descriptors=p["descriptors"], centroids=p["centroids"],
                                   extra_scores={}, keys_extra_scores=())
@@ -197,7 +197,7 @@ def train_qd(cfg: QDConfig, run_dir: str | Path, progress: bool = True, stop_aft
         if rep is None:
             rep, emitter_state, m = me_init(init, centroids, jax.random.fold_in(key0, 1))
             _log(log, 0, m, t0)
-            ckpt.save(mngr, 0, _payload(rep, emitter_state), meta)
+            ckpt.save(mngr, 0, _payload(rep), meta)
         done = 0
         bar = tqdm(total=cfg.iterations, initial=start, desc="map-elites", disable=not progress, unit="gen")
         for it in range(start + 1, cfg.iterations + 1):
@@ -206,7 +206,7 @@ def train_qd(cfg: QDConfig, run_dir: str | Path, progress: bool = True, stop_aft
             bar.set_postfix(coverage=f"{float(m['coverage']):.2f}", best=f"{float(m['max_fitness']):.0f}")
             if it % cfg.checkpoint_every == 0 or it == cfg.iterations:
                 _log(log, it, m, t0)
-                ckpt.save(mngr, it, _payload(rep, emitter_state), meta)
+                ckpt.save(mngr, it, _payload(rep), meta)
             done += 1
             if stop_after is not None and done >= stop_after:
                 break
