@@ -120,31 +120,18 @@ def run_ablate(c: Ablate) -> dict:
     import jax
     import numpy as np
 
-    from ple_jax import checkpoint as ckpt
     from ple_jax.baselines.base import make_data
     from ple_jax.checkpoint import write_json_atomic
-    from ple_jax.cli.compare import labels_for
-    from ple_jax.cli.evaluate import check_checkpoint_fits_task
-    from ple_jax.data.d4rl import load_d4rl
+    from ple_jax.cli.compare import labels_for, preflight
     from ple_jax.data.labels import to_winner_loser
     from ple_jax.evaluate.agents import diffusion_agent, ple_eps_builder, ple_states
     from ple_jax.evaluate.results import user_summary
     from ple_jax.evaluate.sweep import EvalConfig, run_evaluation
-    from ple_jax.evaluate.tasks import canonical_task, make_task_env, task_reference
+    from ple_jax.evaluate.tasks import task_reference
     from ple_jax.pretrain import load_pretrained
 
     _check_static(c)
-    task = canonical_task(c.task)
-    env = make_task_env(task)
-    run_dir = Path(c.checkpoint)
-    ck = run_dir / "checkpoints" if (run_dir / "checkpoints").is_dir() else run_dir
-    _, meta = ckpt.read_meta(ckpt.manager(ck, create=False), c.step)
-    check_checkpoint_fits_task(c.checkpoint, meta["model"], task, env)
-    horizon, variant = int(meta["model"]["horizon"]), meta["model"].get("variant", "states")
-    limit = horizon if variant == "joint" else horizon - 1
-    require(1 <= c.replan_every <= limit, f"--replan-every must be in [1, {limit}] for the checkpoint's horizon {horizon}, got {c.replan_every}")
-    require(Path(c.dataset).is_file(), f"{c.dataset}: dataset file not found")
-    d4rl, _ = load_d4rl(c.dataset, horizon=horizon)
+    task, env, horizon, d4rl = preflight(c)
     labels, source = labels_for(c, d4rl.episodes, horizon)
     require(len(labels) == 1, f"{source}: ablate adapts one user; pick one with --users (has {sorted(labels)})")
     pairs = to_winner_loser(list(labels.values()))

@@ -151,33 +151,42 @@ def labels_for(c, episodes, horizon: int):
     return out, source
 
 
-def run_compare(c: Compare) -> dict:
-    import jax
-    import numpy as np
-
+def preflight(c) -> tuple:
+    """Checks of a command with checkpoint / task / dataset / replan_every / step fields (compare, ablate)
+    before any work -> (task name, env, the checkpoint's horizon, the loaded D4RL data)."""
     from ple_jax import checkpoint as ckpt
-    from ple_jax.baselines.base import METHODS, cost_report, make_data, timing_summary  # noqa: F401
-    from ple_jax.checkpoint import write_json_atomic
     from ple_jax.cli.evaluate import check_checkpoint_fits_task
     from ple_jax.data.d4rl import load_d4rl
-    from ple_jax.data.labels import to_winner_loser
-    from ple_jax.evaluate.results import write_results
-    from ple_jax.evaluate.sweep import EvalConfig, results_from_run, run_evaluation
-    from ple_jax.evaluate.tasks import canonical_task, make_task_env, task_reference
-    from ple_jax.pretrain import load_pretrained
+    from ple_jax.evaluate.tasks import canonical_task, make_task_env
 
-    _check_static(c)
     task = canonical_task(c.task)
     env = make_task_env(task)
     run_dir = Path(c.checkpoint)
     ck = run_dir / "checkpoints" if (run_dir / "checkpoints").is_dir() else run_dir
-    step, meta = ckpt.read_meta(ckpt.manager(ck, create=False), c.step)
+    _, meta = ckpt.read_meta(ckpt.manager(ck, create=False), c.step)
     check_checkpoint_fits_task(c.checkpoint, meta["model"], task, env)
     horizon, variant = int(meta["model"]["horizon"]), meta["model"].get("variant", "states")
     limit = horizon if variant == "joint" else horizon - 1
     require(1 <= c.replan_every <= limit, f"--replan-every must be in [1, {limit}] for the checkpoint's horizon {horizon}, got {c.replan_every}")
     require(Path(c.dataset).is_file(), f"{c.dataset}: dataset file not found")
     d4rl, _ = load_d4rl(c.dataset, horizon=horizon)
+    return task, env, horizon, d4rl
+
+
+def run_compare(c: Compare) -> dict:
+    import jax
+    import numpy as np
+
+    from ple_jax.baselines.base import METHODS, make_data, timing_summary
+    from ple_jax.checkpoint import write_json_atomic
+    from ple_jax.data.labels import to_winner_loser
+    from ple_jax.evaluate.results import write_results
+    from ple_jax.evaluate.sweep import EvalConfig, results_from_run, run_evaluation
+    from ple_jax.evaluate.tasks import task_reference
+    from ple_jax.pretrain import load_pretrained
+
+    _check_static(c)
+    task, env, horizon, d4rl = preflight(c)
     episodes = d4rl.episodes
     labels, label_source = labels_for(c, episodes, horizon)
     names = list(labels)
