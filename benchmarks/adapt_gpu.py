@@ -7,9 +7,10 @@ Setting (issue 6): Diffuser-size U-Net (dim 32, mults 1-2-4-8, H 32, ≈ 4 M U-N
 Sections, run as: table (first two variants), e2e, big, table (the other variants), sample; each
 skipped once --budget-s is spent (and said so in the JSON):
   table  adapt_chunk of --steps-per-call steps for U in --users and each variant (fold|vmap ×
-         fp32|bf16; 'cudnn' = flax nn.Conv U-Net, the naive reference conv): lower / compile s,
+         fp32|bf16; conv lowering of ple_jax.models.layers: im2col = 'einsum', cudnn = 'xla'): lower / compile s,
          XLA memory analysis per user, XLA cost analysis FLOP per step, samples/s, users/s at
-         N_adapt (= U / (5000 × s per step)), achieved FLOP/s and fraction of the GPU's dense peak
+         N_adapt (= U / (5000 × s per step)), achieved FLOP/s (model FLOPs: rate_fields) and the
+         fraction of the GPU's dense peak
   e2e    adapt_users for --e2e-users (1024) users, --n-adapt steps, the first variant: wall time incl.
          planning/compile; extrapolated to 5000 steps when --n-adapt < 5000
   big    adapt_users for --big-users (10 000) users, --big-n-adapt steps, memory-budget chunking:
@@ -19,6 +20,7 @@ skipped once --budget-s is spent (and said so in the JSON):
     python benchmarks/adapt_gpu.py --out /tmp/adapt_gpu                 # full, < 5 min on an H100
     python benchmarks/adapt_gpu.py --out /tmp/adapt_gpu --n-adapt 5000  # the real 1024-user run
     python benchmarks/adapt_gpu.py --out /tmp/q --quick                 # smoke (CPU ok): tiny sizes
+    python benchmarks/adapt_gpu.py --rescore benchmarks/results/adapt_gpu.json   # FLOP/s fields only
 
 Peaks (dense, no sparsity): H100 SXM / H200 bf16 989.4 TFLOP/s, TF32 494.7, FP32 (no tensor cores)
 66.9; H100 PCIe 756 / 378 / 51.2. JAX's default matmul precision lets XLA:GPU use TF32 tensor cores
@@ -60,6 +62,46 @@ VARIANTS = {  # name -> (batching, compute dtype, conv)
 }
 
 
+def use_lowering(variant: str) -> None:
+    """The library's conv lowering for a variant (read when a U-Net is traced): im2col = 'einsum', cudnn = 'xla'."""
+    os.environ["PLE_JAX_CONV"] = {"im2col": "einsum", "cudnn": "xla"}[VARIANTS[variant][2]]
+
+
+def rate_fields(row: dict, fwd_flops: float | None, peaks: dict | None) -> dict:
+    """FLOP/s of a timed table row from the model's FLOPs: 2 × forward × segments per step (the forward and
+    its input gradient; θ is frozen, so no weight gradients). XLA's own count of the compiled step is kept as
+    `xla_counted_tflop_per_s` but undercounts: it counts a loop body once (0.41 × one forward per segment for
+    the im2col step) and convolutions lowered to cuDNN custom calls not at all (0.05 ×)."""
+    if not row.get("s_per_step") or not fwd_flops:
+        return row
+    seg = row["segments_per_step"] if "segments_per_step" in row else row["samples_per_s"] * row["s_per_step"]
+    row["model_flops_per_step"] = 2.0 * fwd_flops * seg
+    row["achieved_tflop_per_s"] = row["model_flops_per_step"] / row["s_per_step"] / 1e12
+    if row.get("xla_flops_per_step"):
+        row["xla_counted_tflop_per_s"] = row["xla_flops_per_step"] / row["s_per_step"] / 1e12
+    if peaks:
+        t = row["achieved_tflop_per_s"]
+        row["fraction_of_peak"] = ({"bf16_dense": t / peaks["bf16"]} if VARIANTS[row["variant"]][1] == "bfloat16"
+                                   else {"tf32_dense": t / peaks["tf32"], "fp32_non_tensor": t / peaks["fp32"]})
+    return row
+
+
+FLOPS_RULE = " ".join(rate_fields.__doc__.split(" XLA's")[0].split())
+
+
+def rescore(path: Path) -> None:
+    """Recompute the FLOP/s fields of a stored adapt_gpu.json in place (same rule as a fresh run)."""
+    doc = json.loads(path.read_text())
+    for row in doc["table"]:
+        rate_fields(row, doc.get("xla_forward_flops_per_segment"), doc.get("peaks_tflops"))
+    doc["flops_rule"] = FLOPS_RULE
+    path.write_text(json.dumps(doc, indent=1, default=float) + "\n")
+    for row in doc["table"]:
+        if "achieved_tflop_per_s" in row:
+            print(f"{path.name}: {row['variant']} U={row['users']}: {row['achieved_tflop_per_s']:.1f} TFLOP/s "
+                  f"({row.get('fraction_of_peak')}), XLA-counted {row.get('xla_counted_tflop_per_s', float('nan')):.1f}")
+
+
 def parse(argv):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", default=None, help="directory for adapt_gpu.json (default benchmarks/results[/quick])")
@@ -78,6 +120,7 @@ def parse(argv):
     p.add_argument("--plans", type=int, default=None, help="plans per user in the sample section (default 16)")
     p.add_argument("--sections", default="table,e2e,big,sample")
     p.add_argument("--budget-s", type=float, default=270.0, help="skip what is left after this many seconds")
+    p.add_argument("--rescore", type=Path, default=None, help="only recompute the FLOP/s fields of this stored adapt_gpu.json")
     a = p.parse_args(argv)
     full = dict(users="1,64,1024", vmap_users="64,1024", batch=64, n_query=100, steps_per_call=10, repeats=3, n_adapt=500,
                 e2e_users=1024, big_users=10000, big_n_adapt=20, plans=16)
@@ -142,13 +185,13 @@ class Bench:
         return random_pairs(n_users, self.a.n_query, self.lengths, self.mcfg.horizon, seed)
 
     def adapter(self, variant: str, chunk: int, **cfg_kw):
-        from benchmarks.naive_unet import NaivePlanner
         from ple_jax.adapt import make_adapt
         from ple_jax.config import AdaptConfig
         from ple_jax.models.planner import Planner
 
         batching, dtype, conv = VARIANTS[variant]
-        planner = (NaivePlanner if conv == "cudnn" else Planner)(self.mcfg)
+        use_lowering(variant)
+        planner = Planner(self.mcfg)
         cfg = AdaptConfig(batch_size=self.a.batch, chunk_size=chunk, batching=batching, compute_dtype=dtype, **cfg_kw)
         return make_adapt(cfg, planner, self.schedule)
 
@@ -156,6 +199,7 @@ class Bench:
         """XLA's FLOP count of one U-Net forward per segment (a yardstick for the per-step count)."""
         from ple_jax.models.planner import Planner
 
+        use_lowering("fold-fp32")  # the einsum form: XLA counts its FLOPs (cuDNN custom calls are not counted)
         b = 64
         x = jnp.zeros((b, self.mcfg.horizon, self.mcfg.transition_dim))
         f = jax.jit(lambda p, x: Planner(self.mcfg).eps(p, x, jnp.zeros((b,), jnp.int32), jnp.zeros((b, self.mcfg.d_e)), jnp.ones((b,), bool)))
@@ -171,7 +215,7 @@ class Bench:
         from ple_jax.parallel.memory import device_budget, program_bytes
 
         a = self.a
-        ad = self.adapter(variant, a.steps_per_call)
+        ad = self.adapter(variant, a.steps_per_call)  # sets the conv lowering for the traces below
         hyper = jax.tree_util.tree_map(jnp.asarray, default_hyper(ad.cfg, u))
         ids = jnp.arange(u, dtype=jnp.int32)
         data = AdaptData(self.diffused, self.pairs(u), ids, hyper)
@@ -191,6 +235,7 @@ class Bench:
             flops = None
         seg = u * a.batch * 2
         row["xla_flops_per_step"] = flops
+        row["segments_per_step"] = seg
         if flops and fwd_flops:
             row["flops_per_step_over_forward"] = flops / (fwd_flops * seg)  # ≈ 2–3 if the body is counted once
         if nbytes is not None and nbytes > budget:
@@ -210,15 +255,7 @@ class Bench:
         row.update(call_s=times, median_call_s=med, s_per_step=per_step, samples_per_s=seg / per_step,
                    users_per_s_at_paper_n_adapt=u / (per_step * PAPER_N_ADAPT), seconds_for_paper_n_adapt=per_step * PAPER_N_ADAPT,
                    finite=bool(np.isfinite(np.asarray(st.z_w)).all()))
-        if flops:
-            row["achieved_tflop_per_s"] = flops / per_step / 1e12
-            if self.peaks:
-                dt = VARIANTS[variant][1]
-                if dt == "bfloat16":
-                    row["fraction_of_peak"] = {"bf16_dense": row["achieved_tflop_per_s"] / self.peaks["bf16"]}
-                else:
-                    row["fraction_of_peak"] = {"tf32_dense": row["achieved_tflop_per_s"] / self.peaks["tf32"],
-                                               "fp32_non_tensor": row["achieved_tflop_per_s"] / self.peaks["fp32"]}
+        rate_fields(row, fwd_flops, self.peaks)
         row["device_memory_after"] = device_memory()
         return row
 
@@ -269,6 +306,8 @@ class Bench:
 def main(argv=None) -> dict:
     argv = list(sys.argv[1:] if argv is None else argv)
     a = parse(argv)
+    if a.rescore:
+        return rescore(a.rescore)
     out_dir = Path(a.out) if a.out else (QUICK_RESULTS if a.quick else RESULTS)
     out_dir.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", os.environ.get("PLE_JAX_BENCH_CACHE", "/tmp/ple_jax_bench_cache"))
@@ -279,7 +318,7 @@ def main(argv=None) -> dict:
            "setting": {"model": b.model, "unet_params": b.unet_params, "n_query": a.n_query, "pairs_per_user_per_step": a.batch,
                        "segments_per_user_per_step": 2 * a.batch, "paper_n_adapt": PAPER_N_ADAPT, "diffusion_steps": 200,
                        "steps_per_call": a.steps_per_call},
-           "table": [], "skipped": []}
+           "table": [], "skipped": [], "flops_rule": FLOPS_RULE}
     path = out_dir / "adapt_gpu.json"
 
     def save():
@@ -335,6 +374,7 @@ def main(argv=None) -> dict:
         table([j for j in jobs if j not in first])
     if "sample" in a.sections and not over("sample"):
         try:
+            use_lowering(a.variants[0])
             doc["sample"] = b.sample("float32", a.e2e_users)
             print(f"[adapt_gpu] sample {a.e2e_users} users: {doc['sample']['plans_per_s']:,.0f} plans/s", flush=True)
         except Exception as e:

@@ -7,7 +7,7 @@ import flax.linen as nn
 from ple_jax.config import ModelConfig
 from ple_jax.errors import PleInputError
 from ple_jax.models import PLEEncoder, Planner, count_params
-from ple_jax.models.layers import Conv1d, ConvTranspose1d
+from ple_jax.models.layers import Conv1d, ConvTranspose1d, conv_impl
 
 
 def test_param_counts_pinned(tiny_model_cfg):
@@ -45,6 +45,39 @@ def test_conv1d_equals_flax_conv():
         pad = ((k - 1) // 2, k // 2) if stride == 1 else ((1, 1),)[0]
         ref = nn.Conv(7, (k,), strides=(stride,), padding=(pad,))
         np.testing.assert_allclose(ours.apply(params, x), ref.apply(params, x), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("module, k, stride", [(Conv1d, 5, 1), (Conv1d, 3, 2), (Conv1d, 1, 1), (Conv1d, 5, 2), (ConvTranspose1d, 4, None)])
+def test_xla_conv_lowering_equals_the_einsum_in_value_and_gradient(module, k, stride):
+    """The GPU default ('xla', cuDNN) and the CPU default ('einsum') are one function with one parameter tree."""
+    x = jax.random.normal(jax.random.PRNGKey(0), (3, 8, 6))
+    kw = dict(kernel_size=k) | ({} if stride is None else dict(stride=stride))
+    params = module(7, **kw, impl="einsum").init(jax.random.PRNGKey(1), x)
+    params = jax.tree_util.tree_map(lambda a: a + 0.1, params)  # non-zero bias
+    outs = {}
+    for impl in ("einsum", "xla"):
+        m = module(7, **kw, impl=impl)
+        loss = lambda p, x: jnp.sum(jnp.sin(m.apply(p, x)))
+        outs[impl] = (m.apply(params, x), *jax.grad(loss, argnums=(0, 1))(params, x))
+    assert outs["xla"][0].shape == outs["einsum"][0].shape
+    for a, b in zip(jax.tree_util.tree_leaves(outs["xla"]), jax.tree_util.tree_leaves(outs["einsum"])):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_conv_impl_auto_follows_backend_and_environment(monkeypatch, tiny_model_cfg):
+    """The planner's U-Net lowers its convs as PLE_JAX_CONV says (traced only; the values are the test above)."""
+    assert conv_impl("auto") == ("xla" if jax.default_backend() == "gpu" else "einsum")
+    p = Planner(tiny_model_cfg)
+    params = p.init(jax.random.PRNGKey(0))
+    args = (params, jnp.zeros((3, 8, 4)), jnp.array([0, 5, 19]), jnp.full((3, 4), 0.3), jnp.ones((3,), bool))
+    for impl, n_conv in (("einsum", 0), ("xla", 1)):
+        monkeypatch.setenv("PLE_JAX_CONV", impl)
+        assert conv_impl() == impl
+        jaxpr = str(jax.make_jaxpr(lambda *a: p.eps(*a))(*args))
+        assert (jaxpr.count("conv_general_dilated") >= n_conv) and (n_conv or "conv_general_dilated" not in jaxpr)
+    monkeypatch.setenv("PLE_JAX_CONV", "cudnn")
+    with pytest.raises(PleInputError, match="PLE_JAX_CONV"):
+        conv_impl()
 
 
 def test_conv_transpose_doubles_length_and_is_linear():

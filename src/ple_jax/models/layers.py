@@ -1,18 +1,42 @@
-"""1-D convolutions written as im2col + one einsum.
+"""1-D convolutions with two lowerings of the same function: im2col + one einsum, or XLA's convolution.
 
-Why not `flax.linen.Conv`: on XLA's CPU backend a k=5 'SAME' convolution over a sequence shorter than
+'einsum' (the CPU default): on XLA's CPU backend a k=5 'SAME' convolution over a sequence shorter than
 its kernel (the U-Net's coarsest level, H/4 = 4 at H = 16) falls off the fast path: measured here
 10.4 ms vs 0.7 ms for this einsum form at [64, 4, 128] (benchmarks/conv_cpu.py). The einsum is a
 plain matmul on every backend, vmaps over users without becoming a grouped convolution, and
-compiles faster. Parameters keep Flax's layout: kernel [k, C_in, C_out], bias [C_out].
+compiles faster.
+'xla' (the GPU default): `lax.conv_general_dilated`, which XLA:GPU hands to cuDNN. Measured on one H100
+(benchmarks/adapt_gpu.py, Diffuser-size U-Net, bf16, 1024 users folded): preference inversion at 1.50 M
+segments/s vs 0.88 M for the einsum form (1.7×; benchmarks/results/adapt_gpu_cudnn.json).
+'auto' (default) picks by the default backend at trace time; the environment variable PLE_JAX_CONV
+(einsum | xla) overrides it. Both give the same numbers to float rounding (tests/test_models.py) and
+share one parameter layout (Flax's: kernel [k, C_in, C_out], bias [C_out]), so a checkpoint runs under either.
 """
 
 from __future__ import annotations
 
+import os
+
+import jax
 import jax.numpy as jnp
+from jax import lax
 import flax.linen as nn
 
+from ple_jax.errors import require
 from ple_jax.types import Array
+
+CONV_IMPLS = ("auto", "einsum", "xla")
+_DIMS = ("NWC", "WIO", "NWC")
+
+
+def conv_impl(impl: str = "auto") -> str:
+    """The lowering a Conv1d with `impl` uses now: 'einsum' or 'xla' (see the module docstring)."""
+    if impl == "auto":
+        impl = os.environ.get("PLE_JAX_CONV", "auto")
+    require(impl in CONV_IMPLS, f"conv implementation must be one of {CONV_IMPLS} (PLE_JAX_CONV), got {impl!r}")
+    if impl == "auto":
+        impl = "xla" if jax.default_backend() in ("gpu", "cuda", "rocm") else "einsum"
+    return impl
 
 
 def _windows(x: Array, k: int, pad_left: int, pad_right: int) -> Array:
@@ -28,12 +52,16 @@ class Conv1d(nn.Module):
     features: int
     kernel_size: int
     stride: int = 1
+    impl: str = "auto"
 
     @nn.compact
     def __call__(self, x: Array) -> Array:
         k = self.kernel_size
         w = self.param("kernel", nn.initializers.lecun_normal(), (k, x.shape[-1], self.features))
         b = self.param("bias", nn.initializers.zeros, (self.features,))
+        if conv_impl(self.impl) == "xla":
+            dt = jnp.result_type(x, w)  # the einsum's promotion
+            return lax.conv_general_dilated(x.astype(dt), w.astype(dt), (self.stride,), [((k - 1) // 2, k // 2)], dimension_numbers=_DIMS) + b
         cols = _windows(x, k, (k - 1) // 2, k // 2)
         if self.stride > 1:
             cols = cols[:, :: self.stride]
@@ -45,13 +73,17 @@ class ConvTranspose1d(nn.Module):
 
     features: int
     kernel_size: int = 4
+    impl: str = "auto"
 
     @nn.compact
     def __call__(self, x: Array) -> Array:
         b_, h, c = x.shape
-        up = jnp.zeros((b_, 2 * h, c), x.dtype).at[:, ::2].set(x)
         k = self.kernel_size
         w = self.param("kernel", nn.initializers.lecun_normal(), (k, c, self.features))
         b = self.param("bias", nn.initializers.zeros, (self.features,))
+        if conv_impl(self.impl) == "xla":  # zero insertion as lhs dilation: 2H − 1 samples, one more zero padded right
+            dt = jnp.result_type(x, w)
+            return lax.conv_general_dilated(x.astype(dt), w.astype(dt), (1,), [(k // 2 - 1, k // 2 + 1)], lhs_dilation=(2,), dimension_numbers=_DIMS) + b
+        up = jnp.zeros((b_, 2 * h, c), x.dtype).at[:, ::2].set(x)
         cols = _windows(up, k, k // 2 - 1, k // 2)  # output length 2H
         return jnp.einsum("bhkc,kcf->bhf", cols, w) + b
