@@ -23,14 +23,15 @@ def files(tmp_path_factory):
     lens = np.asarray(ep.lengths)
     mk = lambda e1, e2: PreferenceLabels(np.array(e1), np.zeros(len(e1), np.int32), np.array(e2), np.array([l - 8 for l in lens[e2]]), np.ones(len(e1), np.float32))
     save_labels(d / "labels.json", {"alice": mk([0, 2, 4], [1, 3, 5]), "bob": mk([1, 3], [0, 2])}, horizon=8)
-    assert main(["pretrain", "--dataset", str(d / "toy.hdf5"), "--run-dir", str(d / "run"), *MODEL, *PRE]) == 0
+    assert main(["pretrain", "--dataset", str(d / "toy.hdf5"), "--run-dir", str(d / "run"), *MODEL, *PRE, "--no-progress"]) == 0
     return d
 
 
-def test_pretrain_adapt_sample_round_trip(files):
+def test_pretrain_adapt_sample_round_trip(files, capsys):
     d = files
     assert main(["adapt", "--checkpoint", str(d / "run"), "--dataset", str(d / "toy.hdf5"), "--labels", str(d / "labels.json"),
-                 "--out", str(d / "ple.json"), "--adapt.n-steps", "10", "--adapt.chunk-size", "10", "--adapt.batch-size", "4"]) == 0
+                 "--out", str(d / "ple.json"), "--adapt.n-steps", "10", "--adapt.chunk-size", "10", "--adapt.batch-size", "4", "--no-progress"]) == 0
+    assert "user·step" not in capsys.readouterr().err  # --no-progress: no bar
     ple = json.loads((d / "ple.json").read_text())
     assert ple["format"] == "ple_jax.ple/1" and ple["checkpoint_step"] == 20 and set(ple["users"]) == {"alice", "bob"}
     assert all(len(u["z_w"]) == 4 and 0 <= min(u["z_w"]) and max(u["z_w"]) <= 1 for u in ple["users"].values())

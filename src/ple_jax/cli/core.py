@@ -30,6 +30,7 @@ class Pretrain:
     seed: int = 0
     max_minutes: float | None = None
     """stop at the next chunk after this much wall time, with a checkpoint; rerun to continue"""
+    progress: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,6 +47,7 @@ class Adapt:
     # Users per resumable group: each finished group is saved under <out>.partial/ (atomic), and a
     # rerun of the same command after a crash skips the groups already done (results equal to float rounding).
     resume_group: int = 256
+    progress: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,7 +81,7 @@ def run_pretrain(c: Pretrain) -> None:
     print(f"{c.dataset}: {episodes.num_episodes} episodes ({report.num_short} shorter than horizon {c.model.horizon}, skipped)")
     budget = None if c.max_minutes is None else 60.0 * c.max_minutes
     state, _ = fit(trainer, episodes, jax.random.PRNGKey(c.seed), run_dir=c.run_dir, normalizer_kind=c.normalizer,
-                   dataset_name=str(c.dataset), time_budget_s=budget)
+                   dataset_name=str(c.dataset), time_budget_s=budget, progress=c.progress)
     print(f"pretrained to step {int(state.step)} of {c.pretrain.n_steps}: {c.run_dir}/checkpoints")
 
 
@@ -120,7 +122,7 @@ def run_adapt(c: Adapt) -> None:
         if g in done:
             continue
         st, h = adapt_users(adapter, pre.params, data.diffused, jax.tree_util.tree_map(lambda a: a[rows], pairs), jnp.asarray(rows),
-                            key, c.max_users_per_call, mesh=mesh)
+                            key, c.max_users_per_call, c.progress, mesh=mesh)
         partial.save(g, np.asarray(st.z_w), np.asarray(st.z_l), np.asarray(h[-1]))
     parts = [partial.load(g) for g in range(len(groups))]
     z_w, z_l, last = (np.concatenate([p[i] for p in parts]) for i in range(3))
