@@ -9,6 +9,7 @@ from ple_jax.data.labels import PreferenceLabels, to_winner_loser
 from ple_jax.data.toy import style_episodes
 from ple_jax.diffusion import cosine_schedule, null_eps, ple_guided_eps, sample
 from ple_jax.errors import PleInputError
+from ple_jax.evaluate.synthetic import random_params
 from ple_jax.models import Planner
 from ple_jax.pretrain import fit, make_pretrain, prepare_data
 
@@ -31,7 +32,7 @@ def random_pairs(n_users, n_pairs, lengths, horizon, seed):
 @pytest.fixture(scope="module")
 def setup(tiny_model_cfg):
     planner = Planner(tiny_model_cfg)
-    params = planner.init(jax.random.PRNGKey(0))
+    params = random_params(planner, seed=0)  # host-drawn, shaped like planner.init's (whose compile costs ~15 s here)
     ep, _ = style_episodes(16, 24, 2, seed=1)
     diffused = jax.random.normal(jax.random.PRNGKey(1), (16, 24, 4)) * 0.5
     return planner, params, np.asarray(ep.lengths), diffused

@@ -7,6 +7,7 @@ from ple_jax.config import SampleConfig
 from ple_jax.diffusion import combine_guidance, cosine_schedule, ple_guided_eps, sample
 from ple_jax.diffusion.losses import denoising_error
 from ple_jax.errors import PleInputError
+from ple_jax.evaluate.synthetic import random_params
 from ple_jax.models import Planner
 
 
@@ -28,7 +29,7 @@ def test_guidance_reduces_to_cfg_and_to_conditional():
 
 def test_guided_eps_is_one_network_call_equal_to_three(tiny_model_cfg):
     p = Planner(tiny_model_cfg)
-    params = p.init(jax.random.PRNGKey(0))
+    params = random_params(p, seed=0)  # host-drawn, shaped like p.init's (no init program to compile)
     calls = []
 
     class Counting(Planner):

@@ -13,6 +13,18 @@ from ple_jax.cli import main
 from ple_jax.errors import PleInputError
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _one_openmp_thread():
+    """scikit-learn's Barnes-Hut t-SNE opens an OpenMP parallel region per iteration (1000 of them); on CI's
+    2 cores, shared with the other pytest-xdist worker, every region waits for a descheduled spinning thread
+    (20-45 s per t-SNE of 12-30 points, vs 0.1 s on one thread). The map is the same on one thread."""
+    import sklearn.manifold  # noqa: F401  (loads the OpenMP runtime, so the limit applies to it)
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="openmp"):
+        yield
+
+
 def test_probe_and_neighbours_separate_signal_from_noise():
     rng = np.random.default_rng(0)
     x = rng.normal(size=(300, 6))

@@ -6,20 +6,22 @@ import flax.linen as nn
 
 from ple_jax.config import ModelConfig
 from ple_jax.errors import PleInputError
+from ple_jax.evaluate.synthetic import random_params
 from ple_jax.models import PLEEncoder, Planner, count_params
 from ple_jax.models.layers import Conv1d, ConvTranspose1d, conv_impl
 
 
 def test_param_counts_pinned(tiny_model_cfg):
-    params = Planner(tiny_model_cfg).init(jax.random.PRNGKey(0))
+    # the shapes Planner.init returns, traced without compiling its program (a 15 s XLA:CPU compile per variant)
+    params = jax.eval_shape(Planner(tiny_model_cfg).init, jax.random.PRNGKey(0))
     assert {k: count_params(v) for k, v in params.items()} == {"unet": 66372, "encoder": 40, "inverse": 68610}
-    joint = Planner(tiny_model_cfg.replace(variant="joint")).init(jax.random.PRNGKey(0))
+    joint = jax.eval_shape(Planner(tiny_model_cfg.replace(variant="joint")).init, jax.random.PRNGKey(0))
     assert set(joint) == {"unet", "encoder"} and count_params(joint["unet"]) == 66598
 
 
 def test_unet_shapes_and_null_context_ignores_context(tiny_model_cfg):
     p = Planner(tiny_model_cfg)
-    params = p.init(jax.random.PRNGKey(0))
+    params = random_params(p, seed=0)  # host-drawn, shaped like p.init's (whose compile costs ~15 s here)
     x = jax.random.normal(jax.random.PRNGKey(1), (3, 8, 4))
     k = jnp.array([0, 5, 19])
     c1, c2 = jnp.zeros((3, 4)), jnp.ones((3, 4))
@@ -68,7 +70,7 @@ def test_conv_impl_auto_follows_backend_and_environment(monkeypatch, tiny_model_
     """The planner's U-Net lowers its convs as PLE_JAX_CONV says (traced only; the values are the test above)."""
     assert conv_impl("auto") == ("xla" if jax.default_backend() == "gpu" else "einsum")
     p = Planner(tiny_model_cfg)
-    params = p.init(jax.random.PRNGKey(0))
+    params = random_params(p, seed=0)
     args = (params, jnp.zeros((3, 8, 4)), jnp.array([0, 5, 19]), jnp.full((3, 4), 0.3), jnp.ones((3,), bool))
     for impl, n_conv in (("einsum", 0), ("xla", 1)):
         monkeypatch.setenv("PLE_JAX_CONV", impl)

@@ -10,12 +10,15 @@ from ple_jax.data.toy import style_episodes
 from ple_jax.errors import PleInputError
 from ple_jax.pretrain import DivergedError, fit, make_pretrain
 
-CFG = PretrainConfig(n_steps=40, chunk_size=10, checkpoint_every=10, batch_size=16, lr=1e-3, ema_start=20, ema_every=2)
+# The programs of tests/faults and tests/test_cli (same model as tiny_model_cfg, 12 × 24 toy episodes, batch 8,
+# chunk 10, the default lr and EMA): every test here loads its train_chunk, fresh or restored, from the
+# session's compilation cache instead of compiling its own (each costs 15-40 s on CI's CPU).
+CFG = PretrainConfig(n_steps=40, chunk_size=10, checkpoint_every=10, batch_size=8)
 
 
 @pytest.fixture(scope="module")
 def toy():
-    return style_episodes(24, 32, 2, seed=0)[0]
+    return style_episodes(12, 24, 2, seed=0)[0]
 
 
 def leaves(tree):
@@ -40,10 +43,13 @@ def test_time_budget_stops_at_a_chunk_with_a_checkpoint_and_resumes(toy, tiny_mo
 
 
 def test_loss_decreases_and_ema_lags(toy, tiny_model_cfg, tiny_diffusion_cfg, tmp_path):
-    cfg = CFG.replace(n_steps=200, checkpoint_every=200, chunk_size=50)
+    # 300 steps in chunks of 10 (CFG's program): the EMA (from step ema_start = 200, every 10 steps) has 11 updates
+    cfg = CFG.replace(n_steps=300, checkpoint_every=300)
+    assert cfg.ema_start < cfg.n_steps - cfg.ema_every
     tr = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, cfg)
     state, _ = fit(tr, toy, jax.random.PRNGKey(0), run_dir=tmp_path, progress=False)
     log = [json.loads(l) for l in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert len(log) == 30
     assert log[-1]["pretrain/loss"] < 0.7 * log[0]["pretrain/loss"]
     assert all(np.isfinite(l["pretrain/grad_norm"]) for l in log)
     diff = sum(float(np.abs(a - b).sum()) for a, b in zip(leaves(state.params), leaves(state.ema_params)))
