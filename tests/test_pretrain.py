@@ -92,3 +92,18 @@ def test_divergence_stops_with_step_and_keeps_last_good_checkpoint(toy, tiny_mod
 def test_bad_pretrain_config(bad):
     with pytest.raises(PleInputError, match="pretrain"):
         CFG.replace(**bad).validate()
+
+
+def test_init_takes_the_learning_rate_as_an_argument(tiny_model_cfg, tiny_diffusion_cfg):
+    """Trainers that differ only in lr run one init program (lr is its argument, not a baked-in constant);
+    each state carries its own lr, and everything else is the same state."""
+    import optax
+
+    key = jax.random.PRNGKey(0)
+    sa = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, CFG.replace(lr=1e-3)).init(key)
+    sb = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, CFG.replace(lr=3e-4)).init(key)
+    lr = lambda s: float(optax.tree_utils.tree_get(s.opt_state, "learning_rate"))
+    assert lr(sa) == pytest.approx(1e-3, rel=1e-6) and lr(sb) == pytest.approx(3e-4, rel=1e-6)
+    same = lambda s: (s.params, s.ema_params, optax.tree_utils.tree_set(s.opt_state, learning_rate=0.0))
+    for x, y in zip(jax.tree_util.tree_leaves(same(sa)), jax.tree_util.tree_leaves(same(sb))):
+        np.testing.assert_array_equal(x, y)

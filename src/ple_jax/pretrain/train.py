@@ -139,10 +139,18 @@ def make_pretrain(model_cfg: ModelConfig, diffusion_cfg: DiffusionConfig, cfg: P
     )
     h, s = model_cfg.horizon, model_cfg.obs_dim
 
-    def init(key: PRNGKey) -> TrainState:
+    def init_with_lr(key: PRNGKey, lr: Array) -> TrainState:
         params = planner._init(key)
         ema = jax.tree_util.tree_map(lambda p: p + 0.0, params)  # distinct buffers: train_chunk donates the state
-        return TrainState(step=jnp.zeros((), jnp.int32), params=params, ema_params=ema, opt_state=optimizer.init(params))
+        opt_state = optimizer.init(params)  # inject_hyperparams would bake cfg.lr in as a constant: set it from the argument
+        lr = jnp.asarray(lr, optax.tree_utils.tree_get(opt_state, "learning_rate").dtype)
+        opt_state = optax.tree_utils.tree_set(opt_state, learning_rate=lr)
+        return TrainState(step=jnp.zeros((), jnp.int32), params=params, ema_params=ema, opt_state=opt_state)
+
+    # the learning rate is an argument, so trainers that differ only in lr share one init program (a hit in
+    # the persistent compilation cache, like train_chunk, which reads lr from the optimiser state)
+    init_jit = jax.jit(init_with_lr)
+    init = lambda key: init_jit(key, cfg.lr)  # noqa: E731
 
     def loss(params: Params, data: PretrainData, key: PRNGKey) -> tuple[Array, Metrics]:
         k_seg, k_drop, k_noise = jax.random.split(key, 3)
@@ -193,7 +201,7 @@ def make_pretrain(model_cfg: ModelConfig, diffusion_cfg: DiffusionConfig, cfg: P
 
     # jitted once here so every fit() with this trainer reuses the compiled programs
     return Pretrainer(
-        model_cfg, diffusion_cfg, cfg, planner, schedule, optimizer, jax.jit(init), loss, jax.jit(train_chunk, donate_argnums=(0,))
+        model_cfg, diffusion_cfg, cfg, planner, schedule, optimizer, init, loss, jax.jit(train_chunk, donate_argnums=(0,))
     )
 
 
