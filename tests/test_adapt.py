@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from ple_jax.adapt import adapt_users, make_adapt
-from ple_jax.config import AdaptConfig, PretrainConfig, SampleConfig
+from ple_jax.config import AdaptConfig, ModelConfig, PretrainConfig, SampleConfig
 from ple_jax.data.labels import PreferenceLabels, to_winner_loser
 from ple_jax.data.toy import style_episodes
 from ple_jax.diffusion import cosine_schedule, null_eps, ple_guided_eps, sample
@@ -13,7 +13,12 @@ from ple_jax.evaluate.synthetic import random_params
 from ple_jax.models import Planner
 from ple_jax.pretrain import fit, make_pretrain, prepare_data
 
-CFG = AdaptConfig(n_steps=20, chunk_size=10, batch_size=4, lr=5e-2)
+# The batching tests below hold for any network: they run the one-level dim-8 U-Net and the adaptation config of
+# tests/scale (_setup.MODEL, ADAPT; chunks of 8 steps, 2 of them here), whose programs compile in about half the
+# time of tiny_model_cfg's; 6 users × 8 pairs in one call is tests/scale's base program (a compilation-cache hit).
+# The toy pretraining test keeps tiny_model_cfg.
+SMALL_MODEL = ModelConfig(obs_dim=4, act_dim=2, horizon=8, dim=8, dim_mults=(1,), d_e=4)
+CFG = AdaptConfig(n_steps=16, chunk_size=8, batch_size=4, lr=5e-2)
 
 
 def random_pairs(n_users, n_pairs, lengths, horizon, seed):
@@ -30,8 +35,8 @@ def random_pairs(n_users, n_pairs, lengths, horizon, seed):
 
 
 @pytest.fixture(scope="module")
-def setup(tiny_model_cfg):
-    planner = Planner(tiny_model_cfg)
+def setup():
+    planner = Planner(SMALL_MODEL)
     params = random_params(planner, seed=0)  # host-drawn, shaped like planner.init's (whose compile costs ~15 s here)
     ep, _ = style_episodes(16, 24, 2, seed=1)
     diffused = jax.random.normal(jax.random.PRNGKey(1), (16, 24, 4)) * 0.5

@@ -162,6 +162,12 @@ def run_dir(tiny_run):
     return tiny_run
 
 
+@pytest.fixture(scope="module")
+def good_state(run_dir):
+    """The undamaged run's restored train state, loaded once for every kind (the tests damage copies only)."""
+    return load_pretrained(run_dir).state
+
+
 def _damage(step_dir, kind: str, rng: np.random.Generator) -> None:
     files = sorted(p for p in step_dir.rglob("*") if p.is_file())
     state_files = [p for p in files if "/state/" in str(p) and p.stat().st_size > 0]
@@ -197,12 +203,11 @@ _CKPT_KINDS = ["delete_state_file", "corrupt_state_file", "truncate_state_file",
 
 
 @pytest.mark.parametrize("kind", _CKPT_KINDS)
-def test_damaged_checkpoints_are_refused_naming_the_directory(run_dir, tmp_path, kind):
+def test_damaged_checkpoints_are_refused_naming_the_directory(run_dir, good_state, tmp_path, kind):
     """A damaged latest step either fails with a clear error naming the checkpoint directory, or (OCDBT
     keeps checksummed, redundant chunks) still restores exactly — it never returns silently wrong arrays."""
     import jax
 
-    good = load_pretrained(run_dir)
     for seed in range(3):
         copy_dir = tmp_path / f"run{seed}"
         shutil.copytree(run_dir, copy_dir)
@@ -213,7 +218,7 @@ def test_damaged_checkpoints_are_refused_naming_the_directory(run_dir, tmp_path,
         except PleInputError as e:
             assert "checkpoints" in str(e) and str(copy_dir) in str(e), e
             continue
-        same = all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(jax.tree_util.tree_leaves(good.state), jax.tree_util.tree_leaves(pre.state)))
+        same = all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(jax.tree_util.tree_leaves(good_state), jax.tree_util.tree_leaves(pre.state)))
         assert same, f"{kind}: damaged checkpoint restored different arrays without an error"
 
 

@@ -28,7 +28,9 @@ PRETRAIN = ["--diffusion.n-steps", "20", "--pretrain.n-steps", "120", "--pretrai
 def test_pretrain_killed_at_random_points_resumes_to_the_uninterrupted_result(toy_files, tmp_path):
     data = str(toy_files / "toy.hdf5")
     ref = tmp_path / "ref"
-    assert main(["pretrain", "--dataset", data, "--run-dir", str(ref), *TINY_MODEL, *PRETRAIN]) == 0
+    # uninterrupted, and with one checkpoint (at the end: each write costs seconds; the cadence is no part of the
+    # train state or metrics.jsonl, which must come out the same as the killed run's)
+    assert main(["pretrain", "--dataset", data, "--run-dir", str(ref), *TINY_MODEL, *PRETRAIN, "--pretrain.checkpoint-every", "120"]) == 0
     run = tmp_path / "killed"
     cmd = cli("pretrain", "--dataset", data, "--run-dir", str(run), *TINY_MODEL, *PRETRAIN)
     rng = random.Random(9)
