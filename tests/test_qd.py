@@ -108,6 +108,19 @@ def test_map_elites_fills_cells_and_a_killed_run_resumes_to_the_same_repertoire(
         train_qd(CFG.__class__(**{**CFG.__dict__, "grid": 5}), d / "cut", progress=False, env=TOY)
 
 
+def test_a_time_budget_stops_with_a_checkpoint_and_a_rerun_ends_at_the_uninterrupted_repertoire(qd_run):
+    d, _, CFG = qd_run
+    train_qd(CFG, d / "budget", progress=False, env=TOY, max_minutes=0.0)  # out of time after the first iteration
+    _, _, it = load_repertoire(d / "budget")
+    assert it == 1  # checkpointed there although checkpoint_every is 2
+    train_qd(CFG, d / "budget", progress=False, env=TOY)
+    a, _, it_a = load_repertoire(d / "full")
+    b, _, it_b = load_repertoire(d / "budget")
+    assert it_a == it_b == 4
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
 def test_export_writes_a_d4rl_file_whose_infos_name_each_steps_cell(qd_run, tmp_path):
     from ple_jax.data.d4rl import load_d4rl
 

@@ -23,6 +23,8 @@ class Train:
 
     run: Path
     qd: QDConfig = QDConfig()
+    max_minutes: float | None = None
+    """stop cleanly (checkpoint, coverage plot, summary) after this many minutes; a rerun continues"""
     progress: bool = True
 
 
@@ -43,7 +45,7 @@ def run_qd(c: Train | Export) -> None:
     from ple_jax.qd.map_elites import export_dataset, load_repertoire, plot_coverage, train_qd
 
     if isinstance(c, Train):
-        s = train_qd(c.qd, c.run, progress=c.progress)
+        s = train_qd(c.qd, c.run, progress=c.progress, max_minutes=c.max_minutes)
         payload, cfg, it = load_repertoire(c.run)
         plot_coverage(payload, cfg, Path(c.run) / "coverage.png", f"MAP-Elites walker2d, iteration {it}: {s['filled']}/{s['cells']} cells")
         write_json_atomic(Path(c.run) / "summary.json", {**s, "iteration": it})

@@ -166,10 +166,13 @@ def _payload(rep) -> dict:
     return {"genotypes": rep.genotypes, "fitnesses": rep.fitnesses, "descriptors": rep.descriptors, "centroids": rep.centroids}
 
 
-def train_qd(cfg: QDConfig, run_dir: str | Path, progress: bool = True, stop_after: int | None = None, env=None) -> dict:
+def train_qd(cfg: QDConfig, run_dir: str | Path, progress: bool = True, stop_after: int | None = None, env=None,
+             max_minutes: float | None = None) -> dict:
     """Run (or resume) MAP-Elites to cfg.iterations -> summary {cells, filled, coverage, max_fitness, ...}.
 
-    stop_after: return after this many iterations of this call (tests use it to simulate a crash);
+    max_minutes: stop cleanly (checkpoint written) after the first iteration that ends past this wall-clock
+    budget of this call; a rerun continues from there (GPU leases are short);
+    stop_after: return after this many iterations of this call, without a checkpoint (tests simulate a crash);
     env: a Brax Env with the task's observation/action sizes instead of our MJX task (tests)."""
     from qdax.core.containers.mapelites_repertoire import MapElitesRepertoire
     from tqdm.auto import tqdm
@@ -204,9 +207,13 @@ def train_qd(cfg: QDConfig, run_dir: str | Path, progress: bool = True, stop_aft
             rep, emitter_state, m = update(rep, emitter_state, jax.random.fold_in(key0, it + 1))
             bar.update(1)
             bar.set_postfix(coverage=f"{float(m['coverage']):.2f}", best=f"{float(m['max_fitness']):.0f}")
-            if it % cfg.checkpoint_every == 0 or it == cfg.iterations:
+            out_of_time = max_minutes is not None and time.time() - t0 > 60 * max_minutes
+            if it % cfg.checkpoint_every == 0 or it == cfg.iterations or out_of_time:
                 _log(log, it, m, t0)
                 ckpt.save(mngr, it, _payload(rep), meta)
+            if out_of_time:
+                print(f"qd: stopping at iteration {it} of {cfg.iterations} (--max-minutes {max_minutes}); rerun to continue", flush=True)
+                break
             done += 1
             if stop_after is not None and done >= stop_after:
                 break
