@@ -88,14 +88,15 @@ def command_line(script: str, argv: Sequence[str]) -> str:
     return " ".join([".venv/bin/python", f"benchmarks/{script}", *map(shlex.quote, argv)])
 
 
-def write_result(name: str, script: str, argv: Sequence[str], quick: bool, payload: dict) -> Path:
-    """Write <results>/<name>.json ({command, quick, machine, **payload}); quick runs go to results/quick/."""
-    out_dir = QUICK_RESULTS if quick else RESULTS
+def write_result(name: str, script: str, argv: Sequence[str], quick: bool, payload: dict, out_dir: Path | None = None) -> Path:
+    """Write <out_dir>/<name>.json ({command, quick, machine, **payload}); out_dir defaults to results/ (quick
+    runs: results/quick/)."""
+    out_dir = Path(out_dir) if out_dir is not None else (QUICK_RESULTS if quick else RESULTS)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"{name}.json"
     doc = {"benchmark": name, "command": command_line(script, argv), "quick": quick, "machine": machine_facts(), **payload}
     path.write_text(json.dumps(doc, indent=1, default=_json_default) + "\n")
-    print(f"wrote {path.relative_to(REPO)}")
+    print(f"wrote {path.relative_to(REPO) if path.is_relative_to(REPO) else path}")
     return path
 
 

@@ -2,13 +2,15 @@
 # One GPU call, every number side by side on the same card (issue 6): the PyTorch per-user inversion loop,
 # ple_jax's batched inversion at U = 1024 with both convolution lowerings (64 pairs = 128 segments per user
 # per step, and 32 pairs = 64 segments, the issue's own accounting), and the vectorised Hopper evaluation
-# with both lowerings. Writes one folder per run under OUT.
-#   experiments/on_device.sh benchmarks/gpu_side_by_side.sh $OUT      # about 6 minutes on one H100
+# with both lowerings; first, pretraining and sampling with both lowerings (benchmarks/conv_lowering.py).
+# Writes one folder per run under OUT.
+#   experiments/on_device.sh benchmarks/gpu_side_by_side.sh $OUT      # about 8 minutes on one H100
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:?usage: benchmarks/gpu_side_by_side.sh OUT_DIR}
 PY=${PYTHON:-python3}
 nvidia-smi -L > "$OUT/gpu.txt" 2>&1 || true
+$PY benchmarks/conv_lowering.py --out "$OUT/lowering"
 $PY benchmarks/torch_adapt_loop.py --out "$OUT/torch" --users 2 --steps 60
 $PY benchmarks/adapt_gpu.py --out "$OUT/adapt-b64" --variants fold-bf16-cudnn,fold-bf16 --users 1024 --vmap-users 1024 --sections table --budget-s 100
 $PY benchmarks/adapt_gpu.py --out "$OUT/adapt-b32" --batch 32 --variants fold-bf16-cudnn --users 1024 --vmap-users 1024 --sections table --budget-s 60
