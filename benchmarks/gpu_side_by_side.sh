@@ -12,7 +12,7 @@ PY=${PYTHON:-python3}
 nvidia-smi -L > "$OUT/gpu.txt" 2>&1 || true
 $PY benchmarks/conv_lowering.py --out "$OUT/lowering"
 $PY benchmarks/torch_adapt_loop.py --out "$OUT/torch" --users 2 --steps 60
-$PY benchmarks/adapt_gpu.py --out "$OUT/adapt-b64" --variants fold-bf16-cudnn,fold-bf16 --users 1024 --vmap-users 1024 --sections table --budget-s 100
+$PY benchmarks/adapt_gpu.py --out "$OUT/adapt-b64" --variants fold-bf16-cudnn,fold-bf16 --users 1,64,1024 --vmap-users 1,64,1024 --sections table --budget-s 120
 $PY benchmarks/adapt_gpu.py --out "$OUT/adapt-b32" --batch 32 --variants fold-bf16-cudnn --users 1024 --vmap-users 1024 --sections table --budget-s 60
 for conv in xla einsum; do
   PLE_JAX_CONV=$conv $PY benchmarks/rollout_gpu.py --out "$OUT/rollout-$conv" --ref-styles plan --ref-budget-s 10
