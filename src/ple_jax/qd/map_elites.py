@@ -270,8 +270,8 @@ def plot_coverage(payload: dict, cfg: QDConfig, path: str | Path, title: str = "
     fig, ax = plt.subplots(figsize=(5, 4.3))
     im = ax.imshow(grid, origin="lower", extent=(0, 1, 0, 1), cmap="viridis")
     fig.colorbar(im, ax=ax, label="episode return")
-    ax.set(xlabel="right foot contact fraction", ylabel="left foot contact fraction",
-           title=title or f"MAP-Elites walker2d: {int(np.isfinite(fit).sum())}/{fit.size} cells")
+    ax.set(xlabel="right foot contact fraction", ylabel="left foot contact fraction")
+    ax.set_title(title or f"MAP-Elites walker2d: {int(np.isfinite(fit).sum())}/{fit.size} cells", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
