@@ -24,6 +24,7 @@ import dataclasses
 import functools
 import json
 import os
+import textwrap
 import time
 from pathlib import Path
 
@@ -271,7 +272,7 @@ def plot_coverage(payload: dict, cfg: QDConfig, path: str | Path, title: str = "
     im = ax.imshow(grid, origin="lower", extent=(0, 1, 0, 1), cmap="viridis")
     fig.colorbar(im, ax=ax, label="episode return")
     ax.set(xlabel="right foot contact fraction", ylabel="left foot contact fraction")
-    ax.set_title(title or f"MAP-Elites walker2d: {int(np.isfinite(fit).sum())}/{fit.size} cells", fontsize=9)
+    fig.suptitle(textwrap.fill(title or f"MAP-Elites walker2d: {int(np.isfinite(fit).sum())}/{fit.size} cells", 60), fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
