@@ -26,9 +26,8 @@ import numpy as np
 
 from benchmarks.common import MODELS, compile_timed, interleaved, write_result
 from benchmarks.pretrain_cpu import build as build_pretrain
-from benchmarks.sampling_cpu import make_plan_fn
+from benchmarks.sampling_cpu import make_plan_fn, sampling_inputs
 from ple_jax.config import ModelConfig, SampleConfig
-from ple_jax.models.planner import Planner
 
 LOWERINGS = ("einsum", "xla")
 CELL_MODEL = dict(obs_dim=11, act_dim=3, horizon=32, dim=32, dim_mults=(1, 2, 4), d_e=16)
@@ -76,16 +75,12 @@ def pretrain_rows(model: str, batch: int, a) -> dict:
 def sample_rows(model: str, batch: int, a) -> dict:
     """PLE-guided DDIM plans/s of both lowerings (one stacked U-Net call per denoising step)."""
     mcfg = ModelConfig(**SIZES[model]).validate()
-    planner = Planner(mcfg)
-    params = planner.init(jax.random.PRNGKey(0))
-    ks = jax.random.split(jax.random.PRNGKey(1), 4)
-    x_cond = jax.random.normal(ks[0], (batch, mcfg.transition_dim))
-    z_w, z_l = jax.random.uniform(ks[1], (batch, mcfg.d_e)), jax.random.uniform(ks[2], (batch, mcfg.d_e))
+    planner, params, key, x_cond, z_w, z_l = sampling_inputs(mcfg, batch)
     scfg = SampleConfig(n_steps=a.ddim_steps, method="ddim")
     calls, out, plans = {}, {}, {}
     for low in LOWERINGS:
-        fn, ct = with_lowering(low, lambda: compile_timed(make_plan_fn(planner, scfg, "stacked"), params, ks[3], x_cond, z_w, z_l))
-        calls[low] = lambda fn=fn: fn(params, ks[3], x_cond, z_w, z_l)
+        fn, ct = with_lowering(low, lambda: compile_timed(make_plan_fn(planner, scfg, "stacked"), params, key, x_cond, z_w, z_l))
+        calls[low] = lambda fn=fn: fn(params, key, x_cond, z_w, z_l)
         plans[low] = np.asarray(calls[low]())
         out[low] = {"compile": ct}
     timing = interleaved(calls, a.warmup, a.repeats)

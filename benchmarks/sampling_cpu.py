@@ -43,6 +43,16 @@ def three_call_eps(planner: Planner, params, z_w, z_l, u, v):
     return eps_fn
 
 
+def sampling_inputs(mcfg: ModelConfig, batch: int):
+    """-> (planner, params, key, x_cond [B, D], z_w [B, d_e], z_l [B, d_e]): a fresh planner and random inputs."""
+    planner = Planner(mcfg)
+    params = planner.init(jax.random.PRNGKey(0))
+    ks = jax.random.split(jax.random.PRNGKey(1), 4)
+    x_cond = jax.random.normal(ks[0], (batch, mcfg.transition_dim))
+    z_w, z_l = jax.random.uniform(ks[1], (batch, mcfg.d_e)), jax.random.uniform(ks[2], (batch, mcfg.d_e))
+    return planner, params, ks[3], x_cond, z_w, z_l
+
+
 def make_plan_fn(planner: Planner, scfg: SampleConfig, variant: str):
     mcfg = planner.cfg
     schedule = cosine_schedule(50)
@@ -74,12 +84,7 @@ def main(argv=None) -> dict:
     repeats = a.repeats or (2 if a.quick else 7)
     model = a.model or ("tiny" if a.quick else "demo")
     mcfg = ModelConfig(**MODELS[model]).validate()
-    planner = Planner(mcfg)
-    params = planner.init(jax.random.PRNGKey(0))
-    ks = jax.random.split(jax.random.PRNGKey(1), 4)
-    x_cond = jax.random.normal(ks[0], (batch, mcfg.transition_dim))
-    z_w, z_l = jax.random.uniform(ks[1], (batch, mcfg.d_e)), jax.random.uniform(ks[2], (batch, mcfg.d_e))
-    key = ks[3]
+    planner, params, key, x_cond, z_w, z_l = sampling_inputs(mcfg, batch)
 
     rows = {}
     for n in steps:
