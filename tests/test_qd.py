@@ -130,9 +130,9 @@ def test_export_writes_a_d4rl_file_whose_infos_name_each_steps_cell(qd_run, tmp_
     assert s["episodes"] == 10 and s["transitions"] == 10 * 12 and not out.with_name(out.name + ".tmp").exists()
     data, report = load_d4rl(out, horizon=4)
     assert data.episodes.num_episodes == 10
-    from ple_jax.cli.data import describe_file  # what `ple-jax data info` prints for a file without a build summary
+    from ple_jax.data.build import dataset_info  # what `ple-jax data info` prints for a file without a build summary
 
-    info = describe_file(out)
+    info = dataset_info(out)
     assert info["num_episodes"] == 10 and info["num_transitions"] == 120 and info["attrs"]["qd_run"]["iteration"] == 4
     payload, _, _ = load_repertoire(d / "full")
     fit = np.asarray(payload["fitnesses"])

@@ -42,10 +42,10 @@ class Info:
 
 
 def run_data(c: Build | Info) -> None:
-    from ple_jax.data.build import BuildConfig, build_dataset, read_summary
+    from ple_jax.data.build import BuildConfig, build_dataset, dataset_info
 
     if isinstance(c, Info):
-        doc = read_summary(c.path) if _has_attr(c.path, "build") else describe_file(c.path)
+        doc = dataset_info(c.path)
         print(json.dumps(doc, indent=1, sort_keys=True))
         return
     out = c.out if c.out is not None else Path("data") / f"{c.name}.hdf5"
@@ -55,35 +55,6 @@ def run_data(c: Build | Info) -> None:
     score = "n/a" if s["normalized_score_d4rl"] is None else f"{s['normalized_score_d4rl']:.1f}"
     print(f"{s['name']}: {s['num_transitions']} transitions, {s['num_episodes']} episodes "
           f"({s['complete_episodes']} complete), mean return {mean} (D4RL-normalized {score}) -> {out}")
-
-
-def _has_attr(path: Path, name: str) -> bool:
-    import h5py
-
-    try:
-        with h5py.File(path, "r") as f:
-            return name in f.attrs
-    except OSError:
-        return True  # read_summary gives the error message (missing / unreadable file)
-
-
-def describe_file(path: Path) -> dict:
-    """Counts and returns of a D4RL-layout file not written by `data build`, with its JSON attrs (e.g. qd_run)."""
-    import h5py
-    import numpy as np
-
-    from ple_jax.data.d4rl import load_d4rl
-
-    data, report = load_d4rl(path)
-    ep = data.episodes
-    returns = np.asarray((ep.rewards * ep.mask).sum(-1), np.float64)
-    lengths = np.asarray(ep.lengths)
-    with h5py.File(path, "r") as f:
-        attrs = {k: (json.loads(v) if isinstance(v, str) and v[:1] in "{[" else str(v)) for k, v in f.attrs.items()}
-    return {"path": str(path), "num_transitions": report.num_steps, "num_episodes": report.num_episodes,
-            "terminated": report.num_terminated, "timed_out": report.num_timed_out,
-            "return_mean": float(returns.mean()), "return_std": float(returns.std()), "return_min": float(returns.min()),
-            "return_max": float(returns.max()), "length_mean": float(lengths.mean()), "attrs": attrs}
 
 
 DataCommand = Union[Annotated[Build, tyro.conf.subcommand("build")], Annotated[Info, tyro.conf.subcommand("info")]]

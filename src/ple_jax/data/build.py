@@ -434,6 +434,18 @@ def read_summary(path: str | os.PathLike) -> dict:
     return doc
 
 
+def dataset_info(path: str | os.PathLike) -> dict:
+    """`ple-jax data info`: the build summary of a built dataset, else what describe_d4rl reads from the file."""
+    from ple_jax.data.d4rl import describe_d4rl
+
+    try:
+        with h5py.File(path, "r") as f:
+            built = "build" in f.attrs
+    except OSError:
+        built = True  # missing or unreadable: read_summary says which, in one line
+    return read_summary(path) if built else describe_d4rl(path)
+
+
 # -- the builder ----------------------------------------------------------------------------------
 
 
@@ -644,5 +656,6 @@ __all__ = [
     "parse_name",
     "part_key",
     "plan_parts",
+    "dataset_info",
     "read_summary",
 ]

@@ -208,6 +208,21 @@ def load_d4rl(path: str | os.PathLike, horizon: int = 1) -> tuple[D4RLData, Load
     return data, report
 
 
+def describe_d4rl(path: str | os.PathLike) -> dict:
+    """Counts and returns of any D4RL-layout file, with its JSON attrs (e.g. a `qd export`'s qd_run)."""
+    import json
+
+    data, report = load_d4rl(path)
+    ep = data.episodes
+    returns = np.asarray((ep.rewards * ep.mask).sum(-1), np.float64)
+    with h5py.File(path, "r") as f:
+        attrs = {k: (json.loads(v) if isinstance(v, str) and v[:1] in "{[" else str(v)) for k, v in f.attrs.items()}
+    return {"path": str(path), "num_transitions": report.num_steps, "num_episodes": report.num_episodes,
+            "terminated": report.num_terminated, "timed_out": report.num_timed_out,
+            "return_mean": float(returns.mean()), "return_std": float(returns.std()), "return_min": float(returns.min()),
+            "return_max": float(returns.max()), "length_mean": float(np.asarray(ep.lengths).mean()), "attrs": attrs}
+
+
 def _create_group(f: h5py.File, name: str) -> h5py.Group:
     """A group without modification times (h5py before 3.x's `track_times` on groups stamped them)."""
     gcpl = h5py.h5p.create(h5py.h5p.GROUP_CREATE)
