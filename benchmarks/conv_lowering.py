@@ -93,14 +93,20 @@ def sample_rows(model: str, batch: int, a) -> dict:
     return out
 
 
+def batches(arg: str | None, default: str) -> list[int]:
+    """A comma list of batch sizes; `none` runs no rows of that kind."""
+    arg = default if arg is None else arg
+    return [] if arg == "none" else [int(b) for b in arg.split(",")]
+
+
 def main(argv=None) -> dict:
     argv = list(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", type=Path, default=None, help="directory for conv_lowering.json (default benchmarks/results[/quick])")
     p.add_argument("--quick", action="store_true", help="smoke: tiny model, small batches, 2 repeats")
     p.add_argument("--models", default=None, help=f"comma list of {sorted(SIZES)} (default cell,diffuser; tiny with --quick)")
-    p.add_argument("--pretrain-batch", default=None, help="comma list (default 32,256)")
-    p.add_argument("--sample-batch", default=None, help="comma list of plans per call (default 100,1000)")
+    p.add_argument("--pretrain-batch", default=None, help="comma list (default 32,256; none: skip)")
+    p.add_argument("--sample-batch", default=None, help="comma list of plans per call (default 100,1000; none: skip)")
     p.add_argument("--chunk", type=int, default=None, help="pretraining steps per timed call (default 50)")
     p.add_argument("--ddim-steps", type=int, default=10)
     p.add_argument("--warmup", type=int, default=1)
@@ -110,8 +116,8 @@ def main(argv=None) -> dict:
     for m in models:
         if m not in SIZES:
             p.error(f"unknown model {m!r} (of {sorted(SIZES)})")
-    pre_b = [int(b) for b in (a.pretrain_batch or ("8" if a.quick else "32,256")).split(",")]
-    smp_b = [int(b) for b in (a.sample_batch or ("8" if a.quick else "100,1000")).split(",")]
+    pre_b = batches(a.pretrain_batch, "8" if a.quick else "32,256")
+    smp_b = batches(a.sample_batch, "8" if a.quick else "100,1000")
     a.chunk = a.chunk or (2 if a.quick else 50)
     a.repeats = a.repeats or (2 if a.quick else 5)
     print(f"[lowering] {jax.devices()[0].device_kind} ({jax.default_backend()})", flush=True)

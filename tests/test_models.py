@@ -8,7 +8,7 @@ from ple_jax.config import ModelConfig
 from ple_jax.errors import PleInputError
 from ple_jax.evaluate.synthetic import random_params
 from ple_jax.models import PLEEncoder, Planner, count_params
-from ple_jax.models.layers import Conv1d, ConvTranspose1d, conv_impl
+from ple_jax.models.layers import AUTO_XLA_MIN_ROWS, Conv1d, ConvTranspose1d, conv_impl
 
 
 def test_param_counts_pinned(tiny_model_cfg):
@@ -67,8 +67,14 @@ def test_xla_conv_lowering_equals_the_einsum_in_value_and_gradient(module, k, st
 
 
 def test_conv_impl_auto_follows_backend_and_environment(monkeypatch, tiny_model_cfg):
-    """The planner's U-Net lowers its convs as PLE_JAX_CONV says (traced only; the values are the test above)."""
-    assert conv_impl("auto") == ("xla" if jax.default_backend() == "gpu" else "einsum")
+    """The planner's U-Net lowers its convs as PLE_JAX_CONV says (traced only; the values are the test above);
+    'auto' is einsum on CPU and, on a GPU, xla from AUTO_XLA_MIN_ROWS rows up."""
+    monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+    assert conv_impl("auto") == conv_impl("auto", 10**6) == conv_impl("auto", 1) == "einsum"
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert conv_impl("auto", AUTO_XLA_MIN_ROWS - 1) == conv_impl("auto", 1) == "einsum"
+    assert conv_impl("auto", AUTO_XLA_MIN_ROWS) == conv_impl("auto") == "xla"
+    monkeypatch.undo()
     p = Planner(tiny_model_cfg)
     params = random_params(p, seed=0)
     args = (params, jnp.zeros((3, 8, 4)), jnp.array([0, 5, 19]), jnp.full((3, 4), 0.3), jnp.ones((3,), bool))
