@@ -33,7 +33,9 @@ def test_time_budget_stops_at_a_chunk_with_a_checkpoint_and_resumes(toy, tiny_mo
     cut, _ = fit(tr, toy, key, run_dir=tmp_path / "cut", progress=False, time_budget_s=1e-9)
     assert int(cut.step) == 10  # the first chunk boundary
     assert ckpt.manager(tmp_path / "cut" / "checkpoints", create=False).latest_step() == 10  # saved off-schedule
+    programs = tr.train_chunk._cache_size()
     resumed, _ = fit(tr, toy, key, run_dir=tmp_path / "cut", progress=False)
+    assert tr.train_chunk._cache_size() == programs  # the restored state runs the fresh run's program (no recompile)
     full, _ = fit(tr, toy, key, run_dir=tmp_path / "full", progress=False)
     assert int(resumed.step) == 40
     for a, b in zip(leaves(full), leaves(resumed)):

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
@@ -75,7 +76,15 @@ def restore(mngr: ocp.CheckpointManager, step: int, template: Any) -> Any:
     want = meta.get("payload_sha256")
     require(want is None or payload_digest(payload) == want,
             f"{mngr.directory}: checkpoint step {step} is damaged (its arrays do not match the SHA-256 recorded when it was saved)")
-    return payload
+    return jax.tree_util.tree_map(uncommitted, payload)
+
+
+def uncommitted(x: Any) -> Any:
+    """An array as a fresh computation would have it: on the default device but not committed to it.
+    Orbax restores committed arrays, and jit keys its compiled programs on commitment, so a resumed run
+    would otherwise compile train_chunk (and every program it feeds) a second time (measured: 21 s on the
+    2-core CPU for the tiny test model; tests/test_pretrain.py checks that a resume compiles nothing)."""
+    return jnp.asarray(np.asarray(x)) if isinstance(x, jax.Array) else x
 
 
 def check_same(saved: dict, wanted: dict, where: str, ignore: tuple[str, ...] = ()) -> None:
