@@ -1,7 +1,8 @@
 """Both convolution lowerings of `ple_jax.models.layers` side by side, in one process, for the workloads
 other than batched inversion: pretraining steps and PLE-guided DDIM sampling at the sizes the experiments
-use (issue 6). `'auto'` picks `xla` (cuDNN) on GPU because it is 1.7x the im2col einsum for inversion at
-U = 1024 (`adapt_gpu.py`); whether that holds at pretraining's batch 32-64 is what this measures.
+use (issue 6). XLA's convolution (cuDNN) is 1.7x the im2col einsum for inversion at U = 1024 (`adapt_gpu.py`)
+but 0.59x for pretraining at batch 32 (one H200, benchmarks/results/h200-s7/), which is why `'auto'` picks by
+the number of rows (`ple_jax.models.layers.AUTO_XLA_MIN_ROWS`).
 
     python benchmarks/conv_lowering.py --out $OUT                  # GPU: about 2 minutes
     .venv/bin/python benchmarks/conv_lowering.py --quick --out /tmp/q
