@@ -11,8 +11,8 @@ said): inversion for one user (128 rows) einsum 1.96x xla; pretraining the compa
 einsum 1.70x, at batch 256 level (xla 0.98x); inversion at 64 and 1024 users folded (8192 and 131072 rows)
 xla 1.7x einsum (one H100, session 5, benchmarks/results/adapt_gpu_cudnn.json).
 'auto' (default) picks at trace time: 'xla' on a GPU backend when the conv's batch has at least
-AUTO_XLA_MIN_ROWS rows, otherwise 'einsum' (rows between 256 and 8192 are not measured; the threshold sits
-where the two were level). The environment variable PLE_JAX_CONV (einsum | xla) overrides it. Both give
+AUTO_XLA_MIN_ROWS rows, otherwise 'einsum' (rows between 256 and 8192 are not measured; the threshold sits just
+above 256, where the two were level). The environment variable PLE_JAX_CONV (einsum | xla) overrides it. Both give
 the same numbers to float rounding (tests/test_models.py) and share one parameter layout (Flax's: kernel
 [k, C_in, C_out], bias [C_out]), so a checkpoint runs under either.
 """
