@@ -1,4 +1,6 @@
 import json
+import shutil
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -9,6 +11,7 @@ from ple_jax.data.episodes import from_arrays
 from ple_jax.data.toy import style_episodes
 from ple_jax.errors import PleInputError
 from ple_jax.pretrain import DivergedError, fit, make_pretrain
+from ple_jax.pretrain.train import normalizer_payload
 
 # The programs of tests/faults and tests/test_cli (same model as tiny_model_cfg, 12 × 24 toy episodes, batch 8,
 # chunk 10, the default lr and EMA): every test here loads its train_chunk, fresh or restored, from the
@@ -33,15 +36,37 @@ def test_time_budget_stops_at_a_chunk_with_a_checkpoint_and_resumes(toy, tiny_mo
     cut, _ = fit(tr, toy, key, run_dir=tmp_path / "cut", progress=False, time_budget_s=1e-9)
     assert int(cut.step) == 10  # the first chunk boundary
     assert ckpt.manager(tmp_path / "cut" / "checkpoints", create=False).latest_step() == 10  # saved off-schedule
+    _write_legacy_copy(tmp_path / "cut", tmp_path / "legacy")
     programs = tr.train_chunk._cache_size()
     resumed, _ = fit(tr, toy, key, run_dir=tmp_path / "cut", progress=False)
     assert tr.train_chunk._cache_size() == programs  # the restored state runs the fresh run's program (no recompile)
     full, _ = fit(tr, toy, key, run_dir=tmp_path / "full", progress=False)
+    legacy, _ = fit(tr, toy, key, run_dir=tmp_path / "legacy", progress=False)
     assert int(resumed.step) == 40
-    for a, b in zip(leaves(full), leaves(resumed)):
+    for a, b, c in zip(leaves(full), leaves(resumed), leaves(legacy)):
         np.testing.assert_array_equal(a, b)  # bit-identical on CPU
+        np.testing.assert_array_equal(a, c)  # an old-layout checkpoint resumes to the same run
     steps = [json.loads(l)["step"] for l in (tmp_path / "cut" / "metrics.jsonl").read_text().splitlines()]
     assert steps == [10, 20, 30, 40]  # one line per chunk, none repeated by the resume
+
+
+def _write_legacy_copy(run: Path, out: Path) -> None:
+    """Rewrite the latest checkpoint of `run` under `out` in the layout of up to session 7: the Adam moments
+    as parameter-shaped trees instead of vectors [P]."""
+    from jax.flatten_util import ravel_pytree
+
+    from ple_jax import checkpoint as ckpt
+    from ple_jax.pretrain import load_pretrained
+
+    pre = load_pretrained(run)
+    n_params = ravel_pytree(pre.state.params)[0].shape
+    unravel = ravel_pytree(pre.state.params)[1]
+    opt_state = jax.tree_util.tree_map(lambda x: unravel(x) if x.shape == n_params else x, pre.state.opt_state)
+    assert jax.tree_util.tree_structure(opt_state) == jax.tree_util.tree_structure(pre.trainer.optimizer.init(pre.state.params))
+    payload = {"state": pre.state.replace(opt_state=opt_state), "normalizer": normalizer_payload(pre.normalizer)}
+    meta = {k: v for k, v in pre.meta.items() if k not in ("format", "payload_sha256")}
+    ckpt.save(ckpt.manager(out / "checkpoints"), pre.step, payload, meta)
+    shutil.copy(run / "metrics.jsonl", out / "metrics.jsonl")
 
 
 def test_loss_decreases_and_ema_lags(toy, tiny_model_cfg, tiny_diffusion_cfg, tmp_path):

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import struct
+from jax.flatten_util import ravel_pytree
 from tqdm.auto import tqdm
 
 from ple_jax import checkpoint as ckpt
@@ -99,6 +100,9 @@ def check_dataset(episodes: Episodes, model_cfg: ModelConfig, source: str = "dat
 
 @struct.dataclass
 class TrainState:
+    """step · params and ema_params (pytrees) · opt_state: the optimiser's state over the parameters raveled
+    into one vector [P] (see `make_pretrain`)."""
+
     step: Array
     params: Params
     ema_params: Params
@@ -139,10 +143,13 @@ def make_pretrain(model_cfg: ModelConfig, diffusion_cfg: DiffusionConfig, cfg: P
     )
     h, s = model_cfg.horizon, model_cfg.obs_dim
 
+    # The optimiser, the EMA and the norms work on the parameters raveled into one vector [P]: the same
+    # arithmetic as per leaf (to float rounding in the global norm) in a few fused ops instead of ~10 per leaf
+    # (114 leaves in the tiny test U-Net). Measured on the 2-core CPU: train_chunk's XLA compile 20.9 -> 12.2 s.
     def init_with_lr(key: PRNGKey, lr: Array) -> TrainState:
         params = planner._init(key)
         ema = jax.tree_util.tree_map(lambda p: p + 0.0, params)  # distinct buffers: train_chunk donates the state
-        opt_state = optimizer.init(params)  # inject_hyperparams would bake cfg.lr in as a constant: set it from the argument
+        opt_state = optimizer.init(ravel_pytree(params)[0])  # inject_hyperparams would bake cfg.lr in: set it from the argument
         lr = jnp.asarray(lr, optax.tree_utils.tree_get(opt_state, "learning_rate").dtype)
         opt_state = optax.tree_utils.tree_set(opt_state, learning_rate=lr)
         return TrainState(step=jnp.zeros((), jnp.int32), params=params, ema_params=ema, opt_state=opt_state)
@@ -176,23 +183,21 @@ def make_pretrain(model_cfg: ModelConfig, diffusion_cfg: DiffusionConfig, cfg: P
 
     def train_step(state: TrainState, data: PretrainData, key: PRNGKey) -> tuple[TrainState, Metrics]:
         (_, metrics), grads = jax.value_and_grad(loss, has_aux=True)(state.params, data, jax.random.fold_in(key, state.step))
-        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
-        params = optax.apply_updates(state.params, updates)
+        p, unravel = ravel_pytree(state.params)  # [P]
+        g, e = ravel_pytree(grads)[0], ravel_pytree(state.ema_params)[0]
+        updates, opt_state = optimizer.update(g, state.opt_state, p)
+        p = p + updates
         step = state.step + 1
         in_warmup = step < cfg.ema_start
         do_ema = (step % cfg.ema_every) == 0
-        ema = jax.tree_util.tree_map(
-            lambda e, p: jnp.where(in_warmup, p, jnp.where(do_ema, cfg.ema_decay * e + (1 - cfg.ema_decay) * p, e)),
-            state.ema_params,
-            params,
-        )
+        e = jnp.where(in_warmup, p, jnp.where(do_ema, cfg.ema_decay * e + (1 - cfg.ema_decay) * p, e))
         metrics = {
             **metrics,
-            "pretrain/grad_norm": optax.global_norm(grads),
-            "pretrain/update_norm": optax.global_norm(updates),
-            "pretrain/param_norm": optax.global_norm(params),
+            "pretrain/grad_norm": jnp.linalg.norm(g),
+            "pretrain/update_norm": jnp.linalg.norm(updates),
+            "pretrain/param_norm": jnp.linalg.norm(p),
         }
-        return TrainState(step=step, params=params, ema_params=ema, opt_state=opt_state), metrics
+        return TrainState(step=step, params=unravel(p), ema_params=unravel(e), opt_state=opt_state), metrics
 
     def train_chunk(state: TrainState, data: PretrainData, key: PRNGKey) -> tuple[TrainState, Metrics]:
         """cfg.chunk_size steps; metrics averaged over the chunk (last-step values for norms)."""
@@ -203,6 +208,28 @@ def make_pretrain(model_cfg: ModelConfig, diffusion_cfg: DiffusionConfig, cfg: P
     return Pretrainer(
         model_cfg, diffusion_cfg, cfg, planner, schedule, optimizer, init, loss, jax.jit(train_chunk, donate_argnums=(0,))
     )
+
+
+def restore_state(trainer: Pretrainer, mngr, step: int, meta: dict) -> tuple[TrainState, dict]:
+    """(TrainState, normalizer payload) of checkpoint `step`. Checkpoints written before the optimiser state
+    was raveled (per-leaf Adam moments, up to session 7) are read too and their moments raveled, so an old run
+    resumes or samples unchanged."""
+    template = {"state": jax.eval_shape(trainer.init, jax.random.PRNGKey(0)), "normalizer": normalizer_template(meta)}
+    try:
+        restored = ckpt.restore(mngr, step, template)
+        return restored["state"], restored["normalizer"]
+    except PleInputError as err:
+        params = template["state"].params
+        legacy = template["state"].replace(opt_state=jax.eval_shape(trainer.optimizer.init, params))
+        try:
+            restored = ckpt.restore(mngr, step, {**template, "state": legacy})
+        except PleInputError:
+            raise err from None
+    tree = jax.tree_util.tree_structure(params)
+    is_moment = lambda x: jax.tree_util.tree_structure(x) == tree  # noqa: E731
+    state = restored["state"]
+    opt_state = jax.tree_util.tree_map(lambda x: ravel_pytree(x)[0] if is_moment(x) else x, state.opt_state, is_leaf=is_moment)
+    return state.replace(opt_state=opt_state), restored["normalizer"]
 
 
 def normalizer_payload(n: Normalizer) -> dict:
@@ -284,10 +311,7 @@ def fit(
             ckpt.check_same(meta["pretrain"], wanted["pretrain"], f"{mngr.directory}/{step} [pretrain]", ignore=("n_steps",))
             ckpt.check_same(meta["dataset"], wanted["dataset"], f"{mngr.directory}/{step} [dataset]")
             require(meta["normalizer"]["kind"] == normalizer_kind, f"{mngr.directory}/{step}: normalizer {meta['normalizer']['kind']!r} vs requested {normalizer_kind!r}")
-            template = {"state": jax.eval_shape(trainer.init, jax.random.PRNGKey(0)), "normalizer": normalizer_template(meta)}
-            restored = ckpt.restore(mngr, step, template)
-            state = restored["state"]
-            n = restored["normalizer"]
+            state, n = restore_state(trainer, mngr, step, meta)
             normalizer = Normalizer(n["a"], n["b"], n["quantiles"], normalizer_kind)
             _truncate_metrics(run_dir / "metrics.jsonl", step)
     if state is None:
@@ -373,8 +397,6 @@ def load_pretrained(run_dir: str | Path, step: int | None = None) -> Pretrained:
     except (KeyError, TypeError, PleInputError) as e:
         raise PleInputError(f"{ck}/{step}: checkpoint meta is missing or has bad config fields ({e})") from None
     trainer = make_pretrain(mcfg, dcfg, pcfg)
-    template = {"state": jax.eval_shape(trainer.init, jax.random.PRNGKey(0)), "normalizer": normalizer_template(meta)}
-    restored = ckpt.restore(mngr, step, template)
-    n = restored["normalizer"]
+    state, n = restore_state(trainer, mngr, step, meta)
     norm = Normalizer(n["a"], n["b"], n["quantiles"], meta["normalizer"]["kind"])
-    return Pretrained(trainer, restored["state"], norm, meta, step)
+    return Pretrained(trainer, state, norm, meta, step)
