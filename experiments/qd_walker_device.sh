@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# One lent-GPU call of the QD walker experiment (issue 7), logging into OUT as it goes so a call stopped at its
+# limit still returns what it did. Stages as in experiments/qd_walker.sh; the small artefacts are copied to OUT.
+#   experiments/on_device.sh experiments/qd_walker_device.sh $OUT qd export
+#   experiments/on_device.sh experiments/qd_walker_device.sh $OUT pretrain people    # same warm machine
+set -uo pipefail
+cd "$(dirname "$0")/.."
+OUT=$1; shift
+export PYTHONUNBUFFERED=1 RUN=${RUN:-runs/qd-walker}
+log() { echo "[$(date +%T)] $*" | tee -a "$OUT/log.txt"; }
+nvidia-smi -L >> "$OUT/log.txt" 2>&1
+for s in "$@"; do
+  log "stage $s"
+  experiments/qd_walker.sh "$s" >> "$OUT/log.txt" 2>&1 || log "stage $s failed rc=$?"
+  log "stage $s done"
+  for f in qd/coverage.png qd/metrics.jsonl qd/summary.json data_info.txt pretrain/metrics.jsonl; do
+    [ -f "$RUN/$f" ] && cp "$RUN/$f" "$OUT/$(echo "$f" | tr / _)"
+  done
+  [ -d "$RUN/people" ] && (cd "$RUN/people" && tar czf "$OUT/people.tgz" --exclude='*.sqlite*' . )
+done
+log "end"
