@@ -128,8 +128,8 @@ def make_dpo_trainer(
     h = planner.cfg.horizon
     optimizer = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.inject_hyperparams(optax.adam)(learning_rate=cfg.lr))
 
-    # Adam runs on each user's trainable raveled into one vector [P] (as in pretraining: a few fused ops instead
-    # of ~10 per leaf, which dominated XLA's compile of the full-finetuning step); opt_state is [U, P]-shaped.
+    # Adam runs on each user's gradient raveled into one vector [P] (as in pretraining: a few fused ops instead
+    # of ~10 per leaf in XLA's compile of the full-finetuning step); opt_state is [U, P]-shaped.
     def init(key: PRNGKey, base_unet: Params, user_ids: Array) -> DPOTrainState:
         trainable = jax.vmap(lambda uid: init_trainable(jax.random.fold_in(jax.random.fold_in(key, uid), 0), base_unet))(user_ids)
         opt_state = jax.vmap(lambda t: optimizer.init(ravel_pytree(t)[0]))(trainable)
@@ -139,11 +139,10 @@ def make_dpo_trainer(
         batch = draw_dpo_batch(jax.random.fold_in(key, step), schedule, diffused, pairs, row, cfg.batch_size, h)
         loss_fn = lambda t: dpo_loss(planner, schedule, cfg.beta, transform(t, base_unet), base_unet, batch)
         (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(trainable)
-        t, unravel = ravel_pytree(trainable)
-        g = ravel_pytree(grads)[0]
-        updates, opt_state = optimizer.update(g, opt_state, t)
+        g, unravel = ravel_pytree(grads)
+        updates, opt_state = optimizer.update(g, opt_state)
         metrics = {**metrics, "dpo/grad_norm": jnp.linalg.norm(g)}
-        return unravel(t + updates), opt_state, metrics
+        return optax.apply_updates(trainable, unravel(updates)), opt_state, metrics
 
     def step(state: DPOTrainState, base_unet, diffused, pairs):
         rows = jnp.arange(state.keys.shape[0])

@@ -100,7 +100,7 @@ def check_dataset(episodes: Episodes, model_cfg: ModelConfig, source: str = "dat
 
 @struct.dataclass
 class TrainState:
-    """step · params and ema_params (pytrees) · opt_state: the optimiser's state over the parameters raveled
+    """step · params and ema_params (pytrees) · opt_state: the optimiser's state over the gradient raveled
     into one vector [P] (see `make_pretrain`)."""
 
     step: Array
@@ -143,9 +143,11 @@ def make_pretrain(model_cfg: ModelConfig, diffusion_cfg: DiffusionConfig, cfg: P
     )
     h, s = model_cfg.horizon, model_cfg.obs_dim
 
-    # The optimiser, the EMA and the norms work on the parameters raveled into one vector [P]: the same
-    # arithmetic as per leaf (to float rounding in the global norm) in a few fused ops instead of ~10 per leaf
-    # (114 leaves in the tiny test U-Net). Measured on the 2-core CPU: train_chunk's XLA compile 20.9 -> 12.2 s.
+    # Adam (and the clip) run on the gradient raveled into one vector [P]: the same arithmetic as per leaf (to
+    # float rounding in the global norm) in a few fused ops instead of ~10 per leaf (114 leaves in the tiny test
+    # U-Net); the update is unraveled into the per-leaf parameter adds, and the EMA stays per leaf, so no
+    # parameter vector is copied each step. benchmarks/optimizer_layout_cpu.py: XLA:CPU compiles train_chunk in
+    # 0.7-0.8x the per-leaf layout's time at the same step time (raveling params and EMA too cost 1.2x per step).
     def init_with_lr(key: PRNGKey, lr: Array) -> TrainState:
         params = planner._init(key)
         ema = jax.tree_util.tree_map(lambda p: p + 0.0, params)  # distinct buffers: train_chunk donates the state
@@ -183,21 +185,24 @@ def make_pretrain(model_cfg: ModelConfig, diffusion_cfg: DiffusionConfig, cfg: P
 
     def train_step(state: TrainState, data: PretrainData, key: PRNGKey) -> tuple[TrainState, Metrics]:
         (_, metrics), grads = jax.value_and_grad(loss, has_aux=True)(state.params, data, jax.random.fold_in(key, state.step))
-        p, unravel = ravel_pytree(state.params)  # [P]
-        g, e = ravel_pytree(grads)[0], ravel_pytree(state.ema_params)[0]
-        updates, opt_state = optimizer.update(g, state.opt_state, p)
-        p = p + updates
+        g, unravel = ravel_pytree(grads)  # [P]
+        updates, opt_state = optimizer.update(g, state.opt_state)
+        params = optax.apply_updates(state.params, unravel(updates))
         step = state.step + 1
         in_warmup = step < cfg.ema_start
         do_ema = (step % cfg.ema_every) == 0
-        e = jnp.where(in_warmup, p, jnp.where(do_ema, cfg.ema_decay * e + (1 - cfg.ema_decay) * p, e))
+        ema = jax.tree_util.tree_map(
+            lambda e, p: jnp.where(in_warmup, p, jnp.where(do_ema, cfg.ema_decay * e + (1 - cfg.ema_decay) * p, e)),
+            state.ema_params,
+            params,
+        )
         metrics = {
             **metrics,
             "pretrain/grad_norm": jnp.linalg.norm(g),
             "pretrain/update_norm": jnp.linalg.norm(updates),
-            "pretrain/param_norm": jnp.linalg.norm(p),
+            "pretrain/param_norm": optax.global_norm(params),
         }
-        return TrainState(step=step, params=unravel(p), ema_params=unravel(e), opt_state=opt_state), metrics
+        return TrainState(step=step, params=params, ema_params=ema, opt_state=opt_state), metrics
 
     def train_chunk(state: TrainState, data: PretrainData, key: PRNGKey) -> tuple[TrainState, Metrics]:
         """cfg.chunk_size steps; metrics averaged over the chunk (last-step values for norms)."""
