@@ -59,9 +59,8 @@ def _write_legacy_copy(run: Path, out: Path) -> None:
     from ple_jax.pretrain import load_pretrained
 
     pre = load_pretrained(run)
-    n_params = ravel_pytree(pre.state.params)[0].shape
-    unravel = ravel_pytree(pre.state.params)[1]
-    opt_state = jax.tree_util.tree_map(lambda x: unravel(x) if x.shape == n_params else x, pre.state.opt_state)
+    flat, unravel = ravel_pytree(pre.state.params)
+    opt_state = jax.tree_util.tree_map(lambda x: unravel(x) if x.shape == flat.shape else x, pre.state.opt_state)
     assert jax.tree_util.tree_structure(opt_state) == jax.tree_util.tree_structure(pre.trainer.optimizer.init(pre.state.params))
     payload = {"state": pre.state.replace(opt_state=opt_state), "normalizer": normalizer_payload(pre.normalizer)}
     meta = {k: v for k, v in pre.meta.items() if k not in ("format", "payload_sha256")}

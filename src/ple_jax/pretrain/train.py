@@ -147,7 +147,7 @@ def make_pretrain(model_cfg: ModelConfig, diffusion_cfg: DiffusionConfig, cfg: P
     # float rounding in the global norm) in a few fused ops instead of ~10 per leaf (114 leaves in the tiny test
     # U-Net); the update is unraveled into the per-leaf parameter adds, and the EMA stays per leaf, so no
     # parameter vector is copied each step. benchmarks/optimizer_layout_cpu.py: XLA:CPU compiles train_chunk in
-    # 0.7-0.8x the per-leaf layout's time at the same step time (raveling params and EMA too cost 1.2x per step).
+    # 0.7-0.8x the per-leaf layout's time at 1.03-1.13x its step time (raveling params and EMA too: 1.14-1.22x).
     def init_with_lr(key: PRNGKey, lr: Array) -> TrainState:
         params = planner._init(key)
         ema = jax.tree_util.tree_map(lambda p: p + 0.0, params)  # distinct buffers: train_chunk donates the state
