@@ -3,6 +3,8 @@ policy as the seed genotype on a cheap walker-shaped env (pure JAX: an MJX walke
 CI's CPU; the real task runs in `ple-jax qd train`): it fills cells, a killed run resumes to the
 uninterrupted result, and the export is a loadable D4RL file whose infos name each step's cell."""
 
+import json
+
 import h5py
 import jax
 import jax.numpy as jnp
@@ -143,5 +145,12 @@ def test_export_writes_a_d4rl_file_whose_infos_name_each_steps_cell(qd_run, tmp_
         assert np.isfinite(fit[cells]).all() and (fit[cells] >= s["min_return"]).all()  # only filled cells at or above the floor
         np.testing.assert_array_equal(desc, np.asarray(payload["descriptors"])[cells])
         assert f["qpos"].shape == (120, 9) if "qpos" in f else f["infos/qpos"].shape == (120, 9)
+    chunked = tmp_path / "chunked.hdf5"
+    export_dataset(d / "full", chunked, episodes=10, env=TOY, chunk_episodes=4)  # 3 calls, the last one padded
+    with h5py.File(out) as f, h5py.File(chunked) as g:
+        np.testing.assert_array_equal(f["infos/cell"][:], g["infos/cell"][:])
+        for k in ("observations", "actions", "rewards"):  # the same episodes; a batch of another size rounds differently
+            np.testing.assert_allclose(f[k][:], g[k][:], rtol=1e-6, atol=1e-6)
+        assert json.loads(g.attrs["qd_run"])["chunk_episodes"] == 4
     plot_coverage(payload, QDConfig(grid=4), tmp_path / "c.png")
     assert (tmp_path / "c.png").stat().st_size > 3000

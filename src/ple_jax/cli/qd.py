@@ -38,6 +38,8 @@ class Export:
     min_return: float | None = None
     """elites below this return are left out (default: the median filled cell's return)"""
     seed: int = 0
+    chunk_episodes: int = 1024
+    """episodes rolled out per compiled call (≈ 0.2 MB of host memory per 1000-step episode)"""
 
 
 def run_qd(c: Train | Export) -> None:
@@ -51,7 +53,7 @@ def run_qd(c: Train | Export) -> None:
         write_json_atomic(Path(c.run) / "summary.json", {**s, "iteration": it})
         print(json.dumps({**s, "iteration": it}))
         return
-    s = export_dataset(c.run, c.out, episodes=c.episodes, min_return=c.min_return, seed=c.seed)
+    s = export_dataset(c.run, c.out, episodes=c.episodes, min_return=c.min_return, seed=c.seed, chunk_episodes=c.chunk_episodes)
     print(f"{s['episodes']} episodes from {s['elites']} elites (return ≥ {s['min_return']:.1f}): mean return {s['return_mean']:.1f} "
           f"± {s['return_std']:.1f}, {s['transitions']} transitions -> {s['out']}")
 

@@ -279,12 +279,16 @@ def plot_coverage(payload: dict, cfg: QDConfig, path: str | Path, title: str = "
 
 
 def export_dataset(run_dir: str | Path, out: str | Path, episodes: int = 800, min_return: float | None = None, seed: int = 0,
-                   env=None) -> dict:
+                   env=None, chunk_episodes: int = 1024) -> dict:
     """Roll the repertoire's elites out into a D4RL-layout HDF5 of `episodes` episodes -> summary.
 
     Elites: filled cells with fitness ≥ min_return (default: the median filled cell's), episodes spread
     over them round-robin (best cells first), each from its own fresh initial state. Per step, the file
-    also holds infos/cell (the elite's grid cell) and infos/descriptor (the cell's recorded descriptor)."""
+    also holds infos/cell (the elite's grid cell) and infos/descriptor (the cell's recorded descriptor).
+    chunk_episodes: episodes rolled out per compiled call (≈ 0.2 MB of host memory per 1000-step episode; another
+    chunking gives the same episodes to float rounding, so it is recorded in the file's qd_run attrs). On a
+    GPU the walker step is latency-bound at a few hundred environments (docs/LABELLING.md), so one call for the
+    whole export costs about what one chunk of 256 did."""
     import h5py
 
     from ple_jax.data.d4rl import save_d4rl
@@ -305,11 +309,14 @@ def export_dataset(run_dir: str | Path, out: str | Path, episodes: int = 800, mi
     env = env or make_env(cfg.task, episode_length=cfg.episode_length)
     episode = jax.jit(jax.vmap(make_episode_fn(env, act, snap.params[0], cfg.episode_length)))
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.arange(episodes))
+    require(chunk_episodes >= 1, f"chunk_episodes must be >= 1, got {chunk_episodes}")
+    n = min(chunk_episodes, episodes)
     outs = []
-    for lo in range(0, episodes, 256):  # bounded memory: 256 episodes per call (the last call is padded)
-        idx = np.arange(lo, lo + 256) % episodes
+    for lo in range(0, episodes, n):  # bounded memory: n episodes per call (the last call is padded)
+        idx = np.arange(lo, lo + n) % episodes
         g = jax.tree.map(lambda x: x[chosen[idx]], payload["genotypes"])
         outs.append(jax.tree.map(np.asarray, episode(g, keys[idx])))
+        print(f"export: {min(lo + n, episodes)}/{episodes} episodes rolled out", flush=True)
     ret, obs, acts, rew, alive, term, qpos, qvel = (np.concatenate(x)[:episodes] for x in zip(*outs))
     lengths = alive.sum(-1).astype(int)
     require(bool((lengths > 0).all()), "export: an episode has no alive step")
@@ -323,7 +330,7 @@ def export_dataset(run_dir: str | Path, out: str | Path, episodes: int = 800, mi
         f.create_dataset("infos/cell", data=step_cell, track_times=False)
         f.create_dataset("infos/descriptor", data=desc.astype(np.float32), track_times=False)
         f.attrs["qd_run"] = json.dumps({"run": str(run_dir), "iteration": it, "config": dataclasses.asdict(cfg), "min_return": floor,
-                                        "elites": int(cells.size)}, sort_keys=True)
+                                        "elites": int(cells.size), "chunk_episodes": n}, sort_keys=True)
     os.replace(tmp, out)  # the file appears only complete
     return {"episodes": episodes, "elites": int(cells.size), "min_return": floor, "return_mean": float(ret.mean()),
             "return_std": float(ret.std()), "length_mean": float(lengths.mean()), "transitions": int(lengths.sum()),
