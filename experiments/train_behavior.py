@@ -1,7 +1,8 @@
-"""Train SAC behaviour policies on one MJX task and keep a snapshot at every evaluation.
+"""Train SAC behaviour policies on one MJX task and keep a snapshot at every evaluation; resumable.
 
     python experiments/train_behavior.py --task hopper --steps 2000000 --out runs/behavior/hopper
-    python experiments/train_behavior.py --task hopper --steps 3000000 --num-evals 31 --max-wall-s 400 --out ...
+    python experiments/train_behavior.py --task hopper --steps 3000000 --num-evals 31 --max-wall-s 400 --out DIR --resume
+        # stops after the last epoch that fits 400 s; the same command again continues from DIR/.resume
     python experiments/train_behavior.py --task hopper --steps 600000 --num-evals 25 --num-envs 32 --batch-size 256 \
         --grad-updates-per-step 16 --num-eval-envs 8 --max-wall-s 1500 --out ...      # a CPU-sized run
 
@@ -35,13 +36,18 @@ def main() -> None:
     p.add_argument("--num-eval-envs", type=int)
     p.add_argument("--batch-size", type=int)
     p.add_argument("--grad-updates-per-step", type=int)
+    p.add_argument("--resume", action="store_true", help="continue the run in --out if there is one (same settings but --max-wall-s)")
+    p.add_argument("--resume-dir", help="training-state checkpoints (default OUT/.resume)")
+    p.add_argument("--no-replay-checkpoint", action="store_true", help="checkpoint the learner only (a resume refills the buffer)")
     args = p.parse_args()
     overrides = {"num_timesteps": args.steps, "num_evals": args.num_evals, "max_wall_s": args.max_wall_s, "seed": args.seed,
                  "num_envs": args.num_envs, "num_eval_envs": args.num_eval_envs, "batch_size": args.batch_size,
                  "grad_updates_per_step": args.grad_updates_per_step}
     cfg = RECIPES[args.task].replace(**{k: v for k, v in overrides.items() if v is not None})
-    run = train_behavior(args.task, cfg, args.out, progress=lambda e: print(_line(args.task, e), flush=True))
-    print(json.dumps({"status": run.index["status"], "labels": run.index["labels"], "wall_s": run.index["wall_s"]}))
+    run = train_behavior(args.task, cfg, args.out, progress=lambda e: print(_line(args.task, e), flush=True), resume=args.resume,
+                         resume_dir=args.resume_dir, save_replay=not args.no_replay_checkpoint)
+    print(json.dumps({"status": run.index["status"], "labels": run.index["labels"], "wall_s": run.index.get("wall_s"),
+                      "resumes": run.index.get("resumes", [])}))
 
 
 if __name__ == "__main__":

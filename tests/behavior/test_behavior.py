@@ -1,8 +1,8 @@
-"""ple_jax.behavior on CPU: SAC snapshots are written, reload into policies equal to brax's, and act.
+"""ple_jax.behavior on CPU: SAC equals brax's trainer, resumes bit for bit, writes snapshots that reload and act.
 
 Training runs on brax's `fast` toy env (obs [2] = (position, velocity), action [1], reward = position;
-velocity grows by 0.02 per step where action > 0): the full train_behavior path (brax SAC, the
-checkpoint hook, snapshot files, labels) at a few seconds of compile. MJX tasks cost ~25 s per compiled
+velocity grows by 0.02 per step where action > 0): the full train_behavior path (SACProgram, evaluation,
+snapshot files, labels, checkpoints) at a few seconds of compile. MJX tasks cost ~25 s per compiled
 step program here; the committed hopper policies are checked in test_committed_policies.py.
 """
 
@@ -63,7 +63,69 @@ def test_snapshots_and_index_are_written(run):
         assert f.is_file() and 0 < f.stat().st_size < 2000  # 8-unit policy: a few hundred bytes
         assert np.isfinite(r["eval_return"]) and r["eval_length"] == 16.0  # fast never terminates
     assert index["labels"] == label_snapshots(index["snapshots"], TINY.medium_fraction)
-    assert not (result.directory / ".brax_checkpoints").exists()
+    # the learner checkpoint of the last epoch stays (4 MB at full size); the replay part is dropped at the end
+    assert [p.name for p in sorted((result.directory / ".resume").iterdir())] == ["learner", "replay"]
+    assert not any((result.directory / ".resume" / "replay").iterdir())
+
+
+def _same_bytes(a, b) -> bool:
+    return all(jax.tree.leaves(jax.tree.map(lambda x, y: np.array_equal(np.asarray(x), np.asarray(y)), tuple(a), tuple(b))))
+
+
+def test_sac_equals_brax_sac_train(run):
+    # SACProgram is brax's sac.train without pmap: same parts, same key schedule, so the same params
+    from brax.training.agents.sac import networks as sac_networks
+    from brax.training.agents.sac import train as brax_sac
+
+    from ple_jax.behavior.train import training_wrapper
+    from ple_jax.compat import ensure_brax_compat
+
+    ensure_brax_compat()
+    factory = lambda **kw: sac_networks.make_sac_networks(hidden_layer_sizes=TINY.hidden_layer_sizes, **kw)  # noqa: E731
+    _, params, _ = brax_sac.train(environment=envs.get_environment("fast"), wrap_env_fn=training_wrapper(TINY.fresh_resets),
+                                  network_factory=factory, **{**TINY.brax_kwargs(), "max_replay_size": min(TINY.max_replay_size, TINY.num_timesteps)})
+    result, _ = run
+    assert _same_bytes(result.params, params)
+
+
+def test_stopped_run_resumes_to_the_bytes_of_an_uninterrupted_one(run, tmp_path):
+    result, _ = run
+    out = tmp_path / "resumed"
+    first = train_behavior(envs.get_environment("fast"), TINY.replace(max_wall_s=1e-6), out, task="fast")
+    assert first.index["status"] == "stopped: max_wall_s" and first.params is None
+    assert [e["env_steps"] for e in first.index["curve"]] == [e["env_steps"] for e in result.index["curve"][:2]]
+    second = train_behavior(envs.get_environment("fast"), TINY, out, task="fast", resume=True)
+    assert second.index["status"] == "done"
+    assert second.index["resumes"] == [{"epoch": 1, "env_steps": 36, "replay": True, "device": "cpu"}]
+    assert _same_bytes(second.params, result.params)
+    for r in result.index["snapshots"]:
+        assert (out / r["file"]).read_bytes() == (result.directory / r["file"]).read_bytes()
+    # a finished run resumes to itself, training nothing
+    again = train_behavior(envs.get_environment("fast"), TINY, out, task="fast", resume=True)
+    assert again.index == read_index(out) and again.params is None
+
+
+def test_resume_without_replay_refills_and_finishes(run, tmp_path):
+    import shutil
+
+    out = tmp_path / "no-replay"
+    train_behavior(envs.get_environment("fast"), TINY.replace(max_wall_s=1e-6), out, task="fast")
+    shutil.rmtree(out / ".resume" / "replay")  # e.g. the learner part carried to another machine
+    done = train_behavior(envs.get_environment("fast"), TINY, out, task="fast", resume=True)
+    assert done.index["status"] == "done" and done.index["resumes"][0]["replay"] is False
+    assert done.index["curve"][-1]["env_steps"] > done.index["curve"][1]["env_steps"]
+    # it continued from the saved learner (not from scratch) but on a refilled buffer: other bytes
+    result, _ = run
+    assert not _same_bytes(done.params, result.params)
+
+
+def test_resume_refuses_another_config(run, tmp_path):
+    out = tmp_path / "other"
+    train_behavior(envs.get_environment("fast"), TINY.replace(max_wall_s=1e-6), out, task="fast")
+    with pytest.raises(PleInputError, match="batch_size: checkpoint 8 vs requested 16"):
+        train_behavior(envs.get_environment("fast"), TINY.replace(batch_size=16), out, task="fast", resume=True)
+    with pytest.raises(PleInputError, match="already holds index.json"):
+        train_behavior(envs.get_environment("fast"), TINY, out, task="fast")  # without resume: never overwritten
 
 
 def test_final_snapshot_equals_brax_params_and_brax_policy(run):

@@ -132,6 +132,15 @@ class SnapshotWriter:
         }
         self._flush()
 
+    @classmethod
+    def reopen(cls, directory: str | os.PathLike) -> "SnapshotWriter":
+        """The writer of an existing run (to resume it): its index, snapshots and medium_fraction."""
+        self = cls.__new__(cls)
+        self.directory = Path(directory)
+        self.index = read_index(self.directory)
+        self.medium_fraction = float(self.index["medium_fraction"])
+        return self
+
     def _flush(self) -> None:
         write_json_atomic(self.directory / INDEX, self.index)
 

@@ -6,7 +6,8 @@
     jax.vmap(env.step)(states, actions)     # [B, ...] batches; every method is pure and jittable
 
 Physics: gymnasium's XML loaded from the installed gymnasium package, put on the device with
-`mjx.put_model` unchanged (same solver, iterations, tolerance, contacts). MJX runs in float32
+`mjx.put_model` unchanged (same solver, iterations, tolerance, contacts) except the line search's
+iteration cap, 50 -> `task.ls_iterations` (8; see "Line search" below). MJX runs in float32
 (gymnasium in float64). Measured on CPU against gymnasium's own envs, one env step from gymnasium's
 (qpos, qvel) with the same action (300-500 random-action steps, tests/envs/test_gym_parity.py) agrees
 within (max abs error)
@@ -29,6 +30,15 @@ the XLA compile time of a batched Hopper step from 34 s to 13 s on a 2-core CPU.
 equally close to gymnasium. It needs hinge/slide joints only and no actuator activations (checked at
 construction), which holds for these three models.
 
+Line search: MJX runs the Newton solver's line search as a `lax.scan` of `ls_iterations` steps whose
+finished iterations are no-ops (`lax.cond`); under vmap the cond becomes a select, so a batch executes all
+50 iterations in every Newton iteration of every forward pass (16 per Hopper/Walker2d env step). Run
+unbatched on CPU, a search takes 0-7 iterations, or 24-25 where it bisects to float32 resolution without
+improving the cost (so its result is discarded). With the cap at 8 the trajectories are bitwise those of
+the cap at 50 (`benchmarks/mjx_linesearch.py`: teacher-forced and free-running, all three tasks, under
+the committed SAC policies) and a batch of 256 Walker2d envs steps 3.2x faster on this CPU. Pass
+`ls_iterations=None` (make_env) for the XML's 50.
+
 reset/reset_to leave the derived fields of `pipeline_state` (xpos, contacts, ...) as `mjx.make_data`
 made them: only qpos and qvel are set, the solver warm start is zero as after gymnasium's
 mj_resetData, and the first `step` recomputes everything from (qpos, qvel). Nothing here reads the
@@ -45,6 +55,7 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
+from ple_jax.errors import require
 from ple_jax.envs.tasks import LocomotionTask, observation, sample_initial_state, step_terms
 
 Array = jax.Array
@@ -100,6 +111,9 @@ class LocomotionEnv(Env):
                 raise ValueError(f"{task.name}: the scanned RK4 step supports hinge/slide joints without activations")
         elif m.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER:
             raise ValueError(f"{task.name}: unsupported integrator {m.opt.integrator}")
+        if task.ls_iterations is not None:
+            require(task.ls_iterations >= 1, f"{task.name}: ls_iterations must be >= 1 or None, got {task.ls_iterations}")
+            m.opt.ls_iterations = min(int(task.ls_iterations), int(m.opt.ls_iterations))
         self.mjx_model = mjx.put_model(m)
         self.init_qpos = jnp.asarray(m.qpos0, jnp.float32)  # [nq] gymnasium's init_qpos
         self.init_qvel = jnp.zeros((m.nv,), jnp.float32)  # [nv] gymnasium's init_qvel

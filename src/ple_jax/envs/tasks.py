@@ -51,6 +51,10 @@ class LocomotionTask:
     obs_qvel_clip: float | None = struct.field(pytree_node=False, default=None)
     qvel_noise: Literal["uniform", "normal"] = struct.field(pytree_node=False, default="uniform")
     episode_length: int = struct.field(pytree_node=False, default=1000)
+    # Cap on MJX's line-search iterations (the XMLs leave MuJoCo's 50; None keeps it). MJX runs its line
+    # search as a fixed-length scan whose finished iterations are no-ops, but under vmap every one of the 50
+    # executes; 8 gives bitwise the same trajectories here at 3x the batched step speed (locomotion.py).
+    ls_iterations: int | None = struct.field(pytree_node=False, default=8)
 
     @property
     def has_health(self) -> bool:
