@@ -1,11 +1,12 @@
-"""Behaviour policies for D4RL-style datasets: brax SAC on the MJX tasks, snapshots, loadable policies.
+"""Behaviour policies for D4RL-style datasets: resumable SAC on the MJX tasks, snapshots, loadable policies.
 
     run = train_behavior("hopper", RECIPES["hopper"], out_dir, progress=print)   # train.py
     policy = load_policy(out_dir, "medium", deterministic=False)                   # snapshots.py
     action = jax.jit(policy)(obs, key)                                             # [..., O] -> [..., A]
     stats = make_episode_returns(env, make_policy_fn(net, False), 16)(params, key) # rollout.py
 
-Modules: config (SACConfig, RECIPES, PolicyNetwork), train (train_behavior), snapshots (format, writer,
+Modules: config (SACConfig, RECIPES, PolicyNetwork), sac (SACProgram: brax sac.train's algorithm with its
+state checkpointed), train (train_behavior), snapshots (format, writer,
 loaders, make_policy_fn), rollout (episode returns on the device).
 """
 

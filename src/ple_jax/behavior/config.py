@@ -1,7 +1,7 @@
 """SAC settings for behaviour policies, and the network shape a snapshot needs to be rebuilt.
 
-Every field is static (pytree_node=False): these configs are handed to brax's host-side `sac.train` as
-Python numbers, so nothing here is traced and a sweep is a loop over configs, not a vmap.
+Every field is static (pytree_node=False): these configs size the programs of `sac.SACProgram` (brax
+`sac.train`'s algorithm) as Python numbers, so nothing here is traced and a sweep is a loop over configs.
 """
 
 from __future__ import annotations
@@ -46,17 +46,18 @@ class PolicyNetwork:
 
 @struct.dataclass
 class SACConfig:
-    """brax `sac.train` arguments (same names) plus how snapshots are taken.
+    """brax `sac.train` arguments (same names and meaning; SACProgram runs them) plus how snapshots are taken.
 
     num_evals: brax evaluates (and we snapshot) num_evals - 1 times, evenly spaced over num_timesteps,
     plus once before training (recorded in the curve, not snapshotted: brax saves no params there).
     num_eval_envs: episodes per evaluation (one each, up to episode_length steps).
     deterministic_eval: evaluate the tanh of the mean action (rlkit's eval policy) rather than a sample.
     fresh_resets: training envs draw a new initial state per episode (FreshAutoResetWrapper) instead of
-    brax's AutoResetWrapper, which returns every env slot to its first state; evaluation always starts
-    from fresh keys (brax's EvalWrapper counts only the first episode).
+    brax's AutoResetWrapper, which returns every env slot to its first state; evaluation
+    (rollout.make_episode_returns) always counts each slot's first episode from a fresh initial state.
     max_wall_s: stop after the last evaluation whose next epoch would end past this many seconds of
-    training (None: run all num_timesteps); snapshots taken so far are kept.
+    training (None: run all num_timesteps); snapshots and the training state are kept, and
+    `train_behavior(..., resume=True)` continues. The one field a resume may change.
     medium_fraction: the 'medium' snapshot is the one before the best whose eval return is closest to
     medium_fraction * best return (D4RL: medium ≈ 1/3 of expert).
     """

@@ -34,10 +34,13 @@ Line search: MJX runs the Newton solver's line search as a `lax.scan` of `ls_ite
 finished iterations are no-ops (`lax.cond`); under vmap the cond becomes a select, so a batch executes all
 50 iterations in every Newton iteration of every forward pass (16 per Hopper/Walker2d env step). Run
 unbatched on CPU, a search takes 0-7 iterations, or 24-25 where it bisects to float32 resolution without
-improving the cost (so its result is discarded). With the cap at 8 the trajectories are bitwise those of
-the cap at 50 (`benchmarks/mjx_linesearch.py`: teacher-forced and free-running, all three tasks, under
-the committed SAC policies) and a batch of 256 Walker2d envs steps 3.2x faster on this CPU. Pass
-`ls_iterations=None` (make_env) for the XML's 50.
+improving the cost (so its result is discarded). With the cap at 8 (`benchmarks/mjx_linesearch.py`, 64 envs
+x 300 steps under the committed SAC policies, stochastic actions; results/mjx_linesearch_cpu.json):
+Hopper and Walker2d are bitwise those of the cap at 50, teacher-forced and free-running; HalfCheetah
+differs in 4 of 19 200 teacher-forced steps, by at most 6e-8 in qpos and 3.8e-6 in qvel (float32
+rounding; its agreement with gymnasium is 3e-4), which its chaos grows in 4 of 64 free runs. A batch of
+256 envs steps 3.5x (Hopper), 4.2x (Walker2d), 3.9x (HalfCheetah) faster on this 2-core CPU, and 1024
+Walker2d envs 4.2x faster on an H100 (results/h100-s9/). Pass `ls_iterations=None` (make_env) for 50.
 
 reset/reset_to leave the derived fields of `pipeline_state` (xpos, contacts, ...) as `mjx.make_data`
 made them: only qpos and qvel are set, the solver warm start is zero as after gymnasium's

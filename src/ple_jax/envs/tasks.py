@@ -53,7 +53,8 @@ class LocomotionTask:
     episode_length: int = struct.field(pytree_node=False, default=1000)
     # Cap on MJX's line-search iterations (the XMLs leave MuJoCo's 50; None keeps it). MJX runs its line
     # search as a fixed-length scan whose finished iterations are no-ops, but under vmap every one of the 50
-    # executes; 8 gives bitwise the same trajectories here at 3x the batched step speed (locomotion.py).
+    # executes; 8 gives the same trajectories (bitwise for Hopper and Walker2d; HalfCheetah to float32 rounding
+    # in 4 of 19 200 steps) at 3.5-4.2x the batched step speed (locomotion.py, "Line search").
     ls_iterations: int | None = struct.field(pytree_node=False, default=8)
 
     @property
