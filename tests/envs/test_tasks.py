@@ -57,6 +57,19 @@ def test_registry_names_aliases_and_overrides():
         make_env("hopper", ctrl_cost=1.0)
 
 
+def test_line_search_cap_is_the_only_solver_change(pair):
+    # gymnasium's model options except MJX's line-search cap (8; the trajectories it gives are compared with the
+    # cap of 50 in benchmarks/mjx_linesearch.py); ls_iterations=None keeps the XML's value
+    name, env, gym_env = pair
+    opt, gym_opt = env.mj_model.opt, gym_env.unwrapped.model.opt
+    for field in ("timestep", "solver", "iterations", "tolerance", "ls_tolerance", "cone", "integrator", "jacobian"):
+        assert getattr(opt, field) == getattr(gym_opt, field), field
+    assert gym_opt.ls_iterations == 50 and opt.ls_iterations == env.mjx_model.opt.ls_iterations == 8
+    assert make_env(name, ls_iterations=None).mjx_model.opt.ls_iterations == 50
+    with pytest.raises(ValueError, match="ls_iterations must be >= 1"):
+        make_env(name, ls_iterations=0)
+
+
 def _random_states(name: str, u, n: int, rng: np.random.Generator):
     """[n, nq], [n, nv] states spread so that each health check passes and fails somewhere."""
     qpos = u.init_qpos + rng.uniform(-1.0, 1.0, (n, u.model.nq)) * np.array([3.0, 0.6, 1.2] + [1.0] * (u.model.nq - 3))
