@@ -94,8 +94,16 @@ def test_stopped_run_resumes_to_the_bytes_of_an_uninterrupted_one(run, tmp_path)
     first = train_behavior(envs.get_environment("fast"), TINY.replace(max_wall_s=1e-6), out, task="fast")
     assert first.index["status"] == "stopped: max_wall_s" and first.params is None
     assert [e["env_steps"] for e in first.index["curve"]] == [e["env_steps"] for e in result.index["curve"][:2]]
+    # as if killed after the next evaluation was recorded but before its checkpoint landed: redone on resume
+    index = read_index(out)
+    ghost = dict(index["curve"][-1], env_steps=50)
+    index["curve"].append(ghost)
+    index["snapshots"].append({**ghost, "name": "step_000000050", "file": "step_000000050.msgpack"})
+    (out / "index.json").write_text(json.dumps(index))
     second = train_behavior(envs.get_environment("fast"), TINY, out, task="fast", resume=True)
     assert second.index["status"] == "done"
+    assert [e["env_steps"] for e in second.index["curve"]] == [e["env_steps"] for e in result.index["curve"]]
+    assert [r["name"] for r in second.index["snapshots"]] == [r["name"] for r in result.index["snapshots"]]
     assert second.index["resumes"] == [{"epoch": 1, "env_steps": 36, "replay": True, "device": "cpu"}]
     assert _same_bytes(second.params, result.params)
     for r in result.index["snapshots"]:

@@ -159,6 +159,13 @@ class SnapshotWriter:
         self._flush()
         return record
 
+    def truncate(self, env_steps: int) -> None:
+        """Forget the evaluations and snapshots after `env_steps` (their files are overwritten when redone)."""
+        self.index["curve"] = [e for e in self.index["curve"] if e["env_steps"] <= env_steps]
+        self.index["snapshots"] = [r for r in self.index["snapshots"] if r["env_steps"] <= env_steps]
+        self.index["labels"] = label_snapshots(self.index["snapshots"], self.medium_fraction)
+        self._flush()
+
     def finish(self, status: str, **extra) -> dict:
         self.index.update(status=status, **extra)
         self._flush()

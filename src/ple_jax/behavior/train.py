@@ -142,8 +142,10 @@ def train_behavior(
             return BehaviorRun(directory, writer.index, None)
         latest = sac.latest_epoch(resume_dir)
         require(latest is not None, f"{resume_dir}: no training-state checkpoint to resume {directory} from")
-        epoch, _ = latest
+        epoch, saved = latest
         state, had_replay = sac.restore_state(program, resume_dir, epoch)
+        # a run killed between an evaluation and its checkpoint redoes that epoch: drop what it recorded
+        writer.truncate(int(saved["env_steps"]))
         wall0 = writer.index["curve"][-1]["wall_s"] if writer.index["curve"] else 0.0
         writer.index.setdefault("resumes", []).append(
             {"epoch": epoch, "env_steps": sac.env_steps(state), "replay": had_replay, "device": meta["device"]})
