@@ -72,16 +72,16 @@ def accuracy(task: str, caps: list[int], envs: int, steps: int, seed: int) -> di
         def run(state):
             def body(state, t):
                 nxt = jax.vmap(w.step)(state, policy(state.obs, jax.random.fold_in(act_key, t)))
-                return nxt, (nxt.pipeline_state.qpos, nxt.done, nxt.info["episode"])
+                return nxt, (nxt.pipeline_state.qpos, nxt.done)
             return jax.lax.scan(body, state, jnp.arange(steps))[1]
         return [np.asarray(x) for x in run(init)]
 
     tf = np.asarray(teacher_forced(init))
-    ref_q, ref_done, _ = free_run(ref_env)
+    ref_q, ref_done = free_run(ref_env)
     first_episode = np.cumsum(ref_done, 0) == 0  # [T, B] before the reference's first termination, incl. it
     out = {}
     for i, (cap, env) in enumerate(zip(caps[1:], variants)):
-        q, done, _ = free_run(env)
+        q, done = free_run(env)
         dq = np.abs(q - ref_q).max(-1)  # [T, B]
         left = np.where((dq > 0).any(0), (dq > 0).argmax(0), steps)  # first step each env differs, or T
         out[str(cap)] = {

@@ -281,8 +281,7 @@ def restore_state(program: SACProgram, resume_dir: str | os.PathLike, epoch: int
     if replay is not None and epoch in replay.all_steps():
         part = ckpt.restore(replay, epoch, {"env": _sized_leaves(template.env), "buffer": template.buffer})
         return state._replace(env=_with_sized_leaves(template.env, part["env"]), buffer=part["buffer"]), True
-    fresh, _ = program.init()  # arrays for the env/buffer slots; refill replaces them
-    return program.refill(state._replace(env=fresh.env, buffer=fresh.buffer)), False
+    return program.refill(state), False  # refill builds the envs and buffer that the template only shapes
 
 
 __all__ = ["SACProgram", "SACState", "env_steps", "latest_epoch", "policy_params", "restore_state", "save_state"]
