@@ -45,3 +45,21 @@ def build():
     pairs = WinnerLoser(*(jnp.asarray(a, jnp.int32) for a in (ew, sw, el, sl)), valid=jnp.asarray(valid))
     x_cond = jnp.asarray(rng.normal(0, 0.5, (N_PLANS, 4)), jnp.float32)
     return planner, params, cosine_schedule(20), diffused, pairs, x_cond
+
+
+# Plans of differently batched calls agree to rounding, not bit for bit: XLA:CPU rounds a row differently at
+# different batch sizes (~1e-6), and the guided DDIM steps through the tiny random U-Net amplify it unevenly.
+# Most elements stay within PLAN_ROUNDING; a few grow (measured up to 3.7e-4 in one plan of 36 on an AMD EPYC
+# CPU, 7.5e-5 on another). A mixed-up user, key or row moves every plan by far more than PLAN_AMPLIFIED
+# (test_sample_users_chunking_and_rows checks that rows are that far apart).
+PLAN_ROUNDING = 2e-5
+PLAN_AMPLIFIED = 2e-3
+
+
+def assert_plans_agree(actual, desired):
+    """[..., H, D] plans of two differently batched calls: the bulk to rounding, every element to its amplification."""
+    actual, desired = np.asarray(actual), np.asarray(desired)
+    assert actual.shape == desired.shape, (actual.shape, desired.shape)
+    err = np.abs(actual - desired)
+    assert np.median(err) <= PLAN_ROUNDING and np.quantile(err, 0.9) <= PLAN_ROUNDING and err.max() <= PLAN_AMPLIFIED, (
+        f"median {np.median(err):.2e}, 90 % {np.quantile(err, 0.9):.2e}, max {err.max():.2e}")

@@ -21,7 +21,6 @@ IDS = jnp.arange(_setup.N_USERS)
 # sizes (a [56,16]@[16,32] Dense differs from the [24,16] one by 7e-7 in the shared rows), so results
 # of differently chunked calls agree to rounding, not bit for bit.
 ROUNDING = 2e-6
-PLAN_ROUNDING = 2e-5  # plans [-1, 1] after DDIM steps with guidance
 
 
 # --- memory-budget planning: the linear model, with a fake "compiler" of known memory -----------
@@ -129,12 +128,13 @@ def test_sample_users_chunking_and_rows(scale_setup, base_ples, base_plans):
     z_w, z_l = base_ples
     three = sample_users(planner, params, schedule, _setup.SAMPLE, z_w, z_l, x_cond, _setup.KEY, max_users_per_call=2)
     assert three.shape == (6, _setup.N_PLANS, 8, 4)
-    np.testing.assert_allclose(three, base_plans, atol=PLAN_ROUNDING, rtol=0)
+    _setup.assert_plans_agree(three, base_plans)
     cfg, r = _setup.SAMPLE, 4
     eps = ple_guided_eps(planner, params, jnp.repeat(z_w[r : r + 1], 3, 0), jnp.repeat(z_l[r : r + 1], 3, 0), cfg.u, cfg.v)
     direct = sample(eps, schedule, cfg, jax.random.fold_in(_setup.KEY, r), x_cond, 8, 4)
-    np.testing.assert_allclose(base_plans[r], direct, atol=PLAN_ROUNDING, rtol=0)
-    assert np.abs(base_plans[0] - base_plans[1]).max() > 1e-3  # rows differ (own keys and PLEs)
+    _setup.assert_plans_agree(base_plans[r], direct)
+    gap = [np.abs(base_plans[a] - base_plans[b]).max() for a in range(6) for b in range(6) if a != b]
+    assert min(gap) > 20 * _setup.PLAN_AMPLIFIED, min(gap)  # rows differ (own keys and PLEs) by far more than rounding
 
 
 # --- sweeps: one call vs separate calls -------------------------------------------------------
@@ -173,7 +173,7 @@ def test_sweep_sample_equals_separate_calls(scale_setup, base_ples):
     for g in range(3):
         alone = sample_users(planner, params, schedule, _setup.SAMPLE, z_w, z_l, x_cond, seed_key(int(grid["seed"][g])),
                              u=float(grid["u"][g]), v=float(grid["v"][g]))
-        np.testing.assert_allclose(swept[g], alone, atol=PLAN_ROUNDING, rtol=0)
+        _setup.assert_plans_agree(swept[g], alone)
 
 
 def test_product_grid_and_bad_grids():

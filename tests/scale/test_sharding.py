@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import _setup
 import numpy as np
 import pytest
 
@@ -41,7 +42,7 @@ def test_sharded_adapt_and_sample_equal_one_device(sharded, base_adapt, base_pla
     np.testing.assert_allclose(r["z_w"], one.z_w, atol=2e-6, rtol=0)
     np.testing.assert_allclose(r["z_l"], one.z_l, atol=2e-6, rtol=0)
     np.testing.assert_allclose(r["hist"], hist, rtol=1e-5)
-    np.testing.assert_allclose(r["plans"], base_plans, atol=2e-4, rtol=0)  # plans of z that differ by rounding (measured 7.5e-5)
+    _setup.assert_plans_agree(r["plans"], base_plans)  # plans of z that differ by rounding
 
 
 def test_initialize_distributed_reads_the_environment(monkeypatch):
