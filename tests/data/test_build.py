@@ -8,6 +8,7 @@ episode_length); episode_length=80 so that tiny datasets hold time-limit truncat
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import re
@@ -199,6 +200,10 @@ def test_build_all_keeps_matching_files_and_writes_the_table(built, tmp_path):
     log = []
     assert build_all.build_task("hopper", c, CFG, log=log.append) == [f"hopper-{k}" for k in build_all.ORDER]
     assert all(line.startswith(f"hopper-{k}: kept") for line, k in zip(log, build_all.ORDER)), log  # nothing rebuilt
+    some = dataclasses.replace(c, kinds=("expert", "random"))
+    assert build_all.build_task("hopper", some, CFG, log=log.append) == ["hopper-random", "hopper-expert"]  # build order
+    with pytest.raises(PleInputError, match=r"--kinds: unknown \['medium_replay'\]"):
+        build_all.main(dataclasses.replace(some, kinds=("medium_replay",), table_only=True))
     found = build_all.summarise(d)
     assert sorted(found) == sorted(f"hopper-{k}" for k in SIZES)
     lo, hi = build_all.own_references(found)["hopper"]

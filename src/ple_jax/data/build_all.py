@@ -2,6 +2,7 @@
 
     python -m ple_jax.data.build_all --out data --table docs/DATASETS.md                 # everything
     python -m ple_jax.data.build_all --out data --table docs/DATASETS.md --tasks hopper  # one task
+    python -m ple_jax.data.build_all --out data --kinds random expert                    # some kinds
     python -m ple_jax.data.build_all --out data --table docs/DATASETS.md --table-only    # table from files
 
 Per task, in this order: random, medium, expert, medium-expert (copied from the medium and expert
@@ -47,6 +48,8 @@ class BuildAll:
     table: Path | None = None
     """markdown file whose table (between the BEGIN/END markers) is rewritten"""
     tasks: tuple[str, ...] = TASKS
+    kinds: tuple[str, ...] = KINDS
+    """which of each task's five datasets to build (the table summarises every file present)"""
     policies_root: Path = Path("experiments/behavior_policies")
     """policy runs are <policies-root>/<task>"""
     policy_dirs: tuple[str, ...] = ()
@@ -80,7 +83,7 @@ def build_task(task: str, c: BuildAll, cfg: BuildConfig, log=print) -> list[str]
     policies = _policy_dirs(c).get(task, c.policies_root / task)
     have_policies = (policies / "index.json").is_file()
     done = []
-    for kind in ORDER:
+    for kind in (k for k in ORDER if k in c.kinds):
         name = f"{task}-{kind}"
         if kind != "random" and not have_policies:
             log(f"{name}: skipped, no policy run at {policies}")
@@ -233,6 +236,8 @@ def main(c: BuildAll) -> int:
     cfg = BuildConfig.for_backend(num_envs=c.num_envs, chunk_steps=c.chunk_steps).validate()
     unknown = [t for t in c.tasks if t not in TASKS]
     require(not unknown, f"--tasks: unknown {unknown}; known: {list(TASKS)}")
+    unknown = [k for k in c.kinds if k not in KINDS]
+    require(not unknown, f"--kinds: unknown {unknown}; known: {list(KINDS)}")
     if c.table is not None:
         require(c.table.is_file(), f"{c.table}: table file not found")
         doc = c.table.read_text()
@@ -262,6 +267,7 @@ def parse_args(argv: list[str] | None = None) -> BuildAll:
     ap.add_argument("--out", type=Path, default=d.out, help="folder for <name>.hdf5 and summary.json")
     ap.add_argument("--table", type=Path, default=None, help="markdown file whose table (between the markers) is rewritten")
     ap.add_argument("--tasks", nargs="+", default=list(d.tasks))
+    ap.add_argument("--kinds", nargs="+", default=list(d.kinds), help=f"datasets of each task to build (default all: {' '.join(KINDS)})")
     ap.add_argument("--policies-root", type=Path, default=d.policies_root, help="policy runs are <root>/<task>")
     ap.add_argument("--policy-dirs", nargs="*", default=[], metavar="TASK=DIR", help="per-task policy run overrides")
     ap.add_argument("--seed", type=int, default=d.seed)
@@ -272,7 +278,7 @@ def parse_args(argv: list[str] | None = None) -> BuildAll:
     ap.add_argument("--table-only", action="store_true", help="only summarise the files already in --out")
     ap.add_argument("--no-progress", dest="progress", action="store_false")
     a = ap.parse_args(argv)
-    return BuildAll(out=a.out, table=a.table, tasks=tuple(a.tasks), policies_root=a.policies_root,
+    return BuildAll(out=a.out, table=a.table, tasks=tuple(a.tasks), kinds=tuple(a.kinds), policies_root=a.policies_root,
                     policy_dirs=tuple(a.policy_dirs), seed=a.seed, size=a.size, num_envs=a.num_envs,
                     chunk_steps=a.chunk_steps, overwrite=a.overwrite, table_only=a.table_only, progress=a.progress)
 
