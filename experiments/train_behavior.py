@@ -3,6 +3,8 @@
     python experiments/train_behavior.py --task hopper --steps 2000000 --out runs/behavior/hopper
     python experiments/train_behavior.py --task hopper --steps 3000000 --num-evals 31 --max-wall-s 400 --out DIR --resume
         # stops after the last epoch that fits 400 s; the same command again continues from DIR/.resume
+    python experiments/train_behavior.py --task hopper --steps 300000 --num-evals 31 --out DIR-medium \
+        --medium-of experiments/behavior_policies/hopper   # D4RL's medium run: labels 'medium' at 1/3 of that expert
     python experiments/train_behavior.py --task hopper --steps 600000 --num-evals 25 --num-envs 32 --batch-size 256 \
         --grad-updates-per-step 16 --num-eval-envs 8 --max-wall-s 1500 --out ...      # a CPU-sized run
 
@@ -14,7 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from ple_jax.behavior import RECIPES, train_behavior
+from ple_jax.behavior import RECIPES, medium_target_of, train_behavior
 
 
 def _line(task: str, e: dict) -> str:
@@ -39,13 +41,16 @@ def main() -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out if there is one (same settings but --max-wall-s)")
     p.add_argument("--resume-dir", help="training-state checkpoints (default OUT/.resume)")
     p.add_argument("--no-replay-checkpoint", action="store_true", help="checkpoint the learner only (a resume refills the buffer)")
+    p.add_argument("--medium-of", help="an expert run: label 'medium' the snapshot closest to 1/3 of its best eval return "
+                   "(a separate early run for the medium and medium-replay datasets, as D4RL's)")
     args = p.parse_args()
     overrides = {"num_timesteps": args.steps, "num_evals": args.num_evals, "max_wall_s": args.max_wall_s, "seed": args.seed,
                  "num_envs": args.num_envs, "num_eval_envs": args.num_eval_envs, "batch_size": args.batch_size,
                  "grad_updates_per_step": args.grad_updates_per_step}
     cfg = RECIPES[args.task].replace(**{k: v for k, v in overrides.items() if v is not None})
     run = train_behavior(args.task, cfg, args.out, progress=lambda e: print(_line(args.task, e), flush=True), resume=args.resume,
-                         resume_dir=args.resume_dir, save_replay=not args.no_replay_checkpoint)
+                         resume_dir=args.resume_dir, save_replay=not args.no_replay_checkpoint,
+                         medium_return=None if args.medium_of is None else medium_target_of(args.medium_of, cfg.medium_fraction))
     print(json.dumps({"status": run.index["status"], "labels": run.index["labels"], "wall_s": run.index.get("wall_s"),
                       "resumes": run.index.get("resumes", [])}))
 

@@ -7,6 +7,7 @@ step program here; the committed hopper policies are checked in test_committed_p
 """
 
 import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -29,6 +30,8 @@ from ple_jax.behavior import (
 )
 from ple_jax.behavior.snapshots import SnapshotWriter, sac_networks_for
 from ple_jax.errors import PleInputError
+
+COMMITTED = Path(__file__).resolve().parents[2] / "experiments" / "behavior_policies"
 
 TINY = SACConfig(
     num_timesteps=64, num_evals=3, num_envs=4, num_eval_envs=4, batch_size=8, grad_updates_per_step=2,
@@ -134,6 +137,13 @@ def test_resume_refuses_another_config(run, tmp_path):
         train_behavior(envs.get_environment("fast"), TINY.replace(batch_size=16), out, task="fast", resume=True)
     with pytest.raises(PleInputError, match="already holds index.json"):
         train_behavior(envs.get_environment("fast"), TINY, out, task="fast")  # without resume: never overwritten
+    # a medium run (labels from another run's target) keeps its target: resuming without it is refused
+    med = tmp_path / "medium"
+    first = train_behavior(envs.get_environment("fast"), TINY.replace(max_wall_s=1e-6), med, task="fast", medium_return=-5.0)
+    assert first.index["medium_return"] == -5.0
+    assert first.index["labels"] == label_snapshots(first.index["snapshots"], TINY.medium_fraction, -5.0)
+    with pytest.raises(PleInputError, match="started with medium_return -5.0, not None"):
+        train_behavior(envs.get_environment("fast"), TINY, med, task="fast", resume=True)
 
 
 def test_final_snapshot_equals_brax_params_and_brax_policy(run):
@@ -202,6 +212,19 @@ def test_labels_known_answer():
     assert label_snapshots(recs, 1 / 3) == {"expert": "s4", "medium": "s2", "final": "s5"}
     assert label_snapshots(recs, 0.8) == {"expert": "s4", "medium": "s3", "final": "s5"}
     assert label_snapshots([], 1 / 3) == {}
+    # a medium run: the target comes from another run's expert (1/3 of 3600 = 1200), not from its own best
+    assert label_snapshots(recs, 1 / 3, medium_return=1200.0) == {"expert": "s4", "medium": "s2", "final": "s5"}
+    assert label_snapshots(recs, 1 / 3, medium_return=2000.0) == {"expert": "s4", "medium": "s3", "final": "s5"}
+
+
+def test_medium_target_of_an_expert_run_is_a_third_of_its_best():
+    from ple_jax.behavior import medium_target_of
+
+    index = read_index(COMMITTED / "hopper")
+    best = max(r["eval_return"] for r in index["snapshots"])
+    assert medium_target_of(COMMITTED / "hopper") == pytest.approx(best / 3)
+    with pytest.raises(PleInputError, match="no index.json"):
+        medium_target_of(COMMITTED)
 
 
 def test_bad_directories_are_refused(run, tmp_path):

@@ -157,6 +157,33 @@ def test_medium_replay_spreads_the_budget_over_snapshots_up_to_medium(built):
     assert [(p.snapshot, p.transitions) for p in plan_parts("hopper", "medium-replay", 7, toy)] == [("a", 4), ("b", 3)]
 
 
+def test_a_separate_medium_run_supplies_the_medium_kinds(built, tmp_path):
+    """D4RL's medium policy and medium-replay buffer come from their own early-stopped run: with medium_policies
+    (here the CPU smoke run) the medium kinds roll out that run's snapshots, medium-expert pairs its medium with
+    the expert run's expert, and build_all keeps such a file only while that medium run is the one it finds."""
+    _, out = built
+    expert_run = SMOKE.parent / "hopper"
+    smoke, hopper = read_index(SMOKE), read_index(expert_run)
+    parts = plan_parts("hopper", "medium-replay", 300, hopper, smoke)
+    assert [(p.snapshot, p.transitions, p.run) for p in parts] == [("step_000032864", 171, "medium_policies"), ("step_000057536", 129, "medium_policies")]
+    me = tmp_path / "me.hdf5"
+    s = build_dataset("hopper-medium-expert", me, policies=expert_run, medium_policies=SMOKE, size=SIZES["medium-expert"], config=CFG, progress=False)
+    assert (s["policy_run"]["name"], s["medium_policy_run"]["name"]) == ("hopper", "hopper_cpu_smoke")
+    med, exp = (p["snapshot"] for p in s["parts"])
+    assert (med["run"], med["name"], med["sha256"]) == ("hopper_cpu_smoke", smoke["labels"]["medium"], hashlib.sha256((SMOKE / med["file"]).read_bytes()).hexdigest())
+    assert "run" not in exp and exp["name"] == hopper["labels"]["expert"]
+    # the medium half is the smoke run's medium dataset row for row (same key stream and policy); the expert half is not its expert
+    mine, medium_file, expert_file = arrays(me), arrays(out["medium"]), arrays(out["expert"])
+    half = SIZES["medium-expert"] // 2
+    for k in DTYPES:
+        np.testing.assert_array_equal(mine[k][:half], medium_file[k])
+    assert not np.array_equal(mine["actions"][half:], expert_file["actions"])
+    assert build_all._policies_unchanged(me, expert_run, SMOKE) and not build_all._policies_unchanged(me, expert_run, None)
+    assert not build_all._policies_unchanged(out["medium-expert"], SMOKE, SMOKE)  # built without a medium run: rebuilt
+    row = next(r for r in build_all.table({"hopper-medium-expert": s}, "CMD").splitlines() if r.startswith("| hopper-medium-expert"))
+    assert "| hopper_cpu_smoke: 57536; hopper: 1106432 |" in row, row
+
+
 def bad(capsys, argv, pattern):
     assert main(argv) == 2
     err = capsys.readouterr().err

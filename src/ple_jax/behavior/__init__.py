@@ -23,7 +23,7 @@ from ple_jax.behavior.snapshots import (
     params_template,
     read_index,
 )
-from ple_jax.behavior.train import BehaviorRun, train_behavior
+from ple_jax.behavior.train import BehaviorRun, medium_target_of, train_behavior
 
 __all__ = [
     "FORMAT",
@@ -39,6 +39,7 @@ __all__ = [
     "load_snapshot",
     "make_episode_returns",
     "make_policy_fn",
+    "medium_target_of",
     "params_template",
     "read_index",
     "train_behavior",

@@ -9,7 +9,10 @@ A snapshot directory (small enough to commit: one ~0.3 MB file per snapshot of a
                                    policy_params) at that env step
 
 labels name snapshots: 'expert' (best eval return), 'medium' (before the expert, eval return closest to
-medium_fraction * expert's; D4RL's medium), 'final' (last). Files and the index are written atomically
+medium_fraction * expert's; D4RL's medium), 'final' (last). A run trained for its medium policy only (D4RL
+early-stopped a separate SAC run at about 1/3 of the expert's return, and medium-replay is that run's replay
+buffer) carries index['medium_return'], a return target taken from another run's expert, which replaces
+medium_fraction * its own best. Files and the index are written atomically
 (temporary file + rename), so a run killed mid-save leaves the previous state readable.
 
     policy = load_policy(dir, "medium", deterministic=False)    # (obs [..., O], key) -> action [..., A]
@@ -108,12 +111,12 @@ def _write_atomic(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def label_snapshots(records: Sequence[dict], medium_fraction: float) -> dict[str, str]:
+def label_snapshots(records: Sequence[dict], medium_fraction: float, medium_return: float | None = None) -> dict[str, str]:
     """{'expert', 'medium', 'final'} -> snapshot name (empty dict without snapshots); see module doc."""
     if not records:
         return {}
     best = max(range(len(records)), key=lambda i: records[i]["eval_return"])
-    target = medium_fraction * records[best]["eval_return"]
+    target = medium_fraction * records[best]["eval_return"] if medium_return is None else medium_return
     medium = min(range(best + 1), key=lambda i: abs(records[i]["eval_return"] - target))
     return {"expert": records[best]["name"], "medium": records[medium]["name"], "final": records[-1]["name"]}
 
@@ -121,13 +124,16 @@ def label_snapshots(records: Sequence[dict], medium_fraction: float) -> dict[str
 class SnapshotWriter:
     """Writes snapshots and keeps index.json current after each one (host-side, not jittable)."""
 
-    def __init__(self, directory: str | os.PathLike, network: PolicyNetwork, meta: dict, medium_fraction: float):
+    def __init__(self, directory: str | os.PathLike, network: PolicyNetwork, meta: dict, medium_fraction: float,
+                 medium_return: float | None = None):
         self.directory = Path(directory)
         require(not (self.directory / INDEX).exists(), f"{self.directory}: already holds {INDEX}; choose an empty directory")
         self.directory.mkdir(parents=True, exist_ok=True)
         self.medium_fraction = medium_fraction
+        self.medium_return = medium_return
         self.index = {
             "format": FORMAT, **meta, "network": network.to_json(), "medium_fraction": medium_fraction,
+            **({} if medium_return is None else {"medium_return": float(medium_return)}),
             "curve": [], "snapshots": [], "labels": {}, "status": "running",
         }
         self._flush()
@@ -139,7 +145,11 @@ class SnapshotWriter:
         self.directory = Path(directory)
         self.index = read_index(self.directory)
         self.medium_fraction = float(self.index["medium_fraction"])
+        self.medium_return = self.index.get("medium_return")
         return self
+
+    def _labels(self) -> dict[str, str]:
+        return label_snapshots(self.index["snapshots"], self.medium_fraction, self.medium_return)
 
     def _flush(self) -> None:
         write_json_atomic(self.directory / INDEX, self.index)
@@ -155,7 +165,7 @@ class SnapshotWriter:
         record = {"name": name, "file": f"{name}.msgpack", **entry}
         _write_atomic(self.directory / record["file"], _to_bytes(params))
         self.index["snapshots"] = [r for r in self.index["snapshots"] if r["name"] != name] + [record]
-        self.index["labels"] = label_snapshots(self.index["snapshots"], self.medium_fraction)
+        self.index["labels"] = self._labels()
         self._flush()
         return record
 
@@ -163,7 +173,7 @@ class SnapshotWriter:
         """Forget the evaluations and snapshots after `env_steps` (their files are overwritten when redone)."""
         self.index["curve"] = [e for e in self.index["curve"] if e["env_steps"] <= env_steps]
         self.index["snapshots"] = [r for r in self.index["snapshots"] if r["env_steps"] <= env_steps]
-        self.index["labels"] = label_snapshots(self.index["snapshots"], self.medium_fraction)
+        self.index["labels"] = self._labels()
         self._flush()
 
     def finish(self, status: str, **extra) -> dict:

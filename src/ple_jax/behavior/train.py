@@ -39,7 +39,7 @@ from brax.envs.base import Env, Wrapper
 from ple_jax.behavior import sac
 from ple_jax.behavior.config import PolicyNetwork, SACConfig
 from ple_jax.behavior.rollout import make_episode_returns
-from ple_jax.behavior.snapshots import PolicyParams, SnapshotWriter, make_policy_fn
+from ple_jax.behavior.snapshots import PolicyParams, SnapshotWriter, make_policy_fn, read_index
 from ple_jax.checkpoint import check_same
 from ple_jax.envs import FreshAutoResetWrapper, make_env
 from ple_jax.errors import require
@@ -93,6 +93,13 @@ def _entry(steps: int, returns: np.ndarray, lengths: np.ndarray, wall_s: float, 
     }
 
 
+def medium_target_of(expert_run: str | os.PathLike, medium_fraction: float = 1.0 / 3.0) -> float:
+    """medium_fraction * the best eval return of a finished or stopped run (D4RL: medium ≈ 1/3 of expert)."""
+    index = read_index(expert_run)
+    require(bool(index.get("snapshots")), f"{expert_run}: no snapshots, so no expert return to take 1/3 of")
+    return medium_fraction * max(float(r["eval_return"]) for r in index["snapshots"])
+
+
 def train_behavior(
     env: Env | str,
     cfg: SACConfig,
@@ -103,6 +110,7 @@ def train_behavior(
     resume: bool = False,
     resume_dir: str | os.PathLike | None = None,
     save_replay: bool = True,
+    medium_return: float | None = None,
 ) -> BehaviorRun:
     """Train SAC on `env` (a brax Env or a task name for make_env) and snapshot every evaluation.
 
@@ -110,7 +118,9 @@ def train_behavior(
     snapshot (snapshots.py). resume: continue the run in `directory` from its latest checkpoint (cfg must
     equal the run's except max_wall_s); a directory without a run starts fresh. resume_dir: where the
     training state goes (default <directory>/.resume); save_replay: also checkpoint the envs and replay
-    buffer (else a resume refills the buffer, see sac.py).
+    buffer (else a resume refills the buffer, see sac.py). medium_return: label as 'medium' the snapshot
+    closest to this return instead of medium_fraction * the run's best (a run trained for its medium policy
+    and replay data, with the target from the expert run: medium_target_of).
     progress: called after each evaluation with its curve entry (env_steps, eval_return, eval_return_std,
     eval_length, wall_s, sps, critic_loss, actor_loss, alpha; 'snapshot': name, or None at step 0).
     Returns the directory, the final index (index['status'] is 'done', or 'stopped: max_wall_s' when
@@ -138,6 +148,8 @@ def train_behavior(
     if continuing:
         writer = SnapshotWriter.reopen(directory)
         check_same(writer.index["sac"], cfg.to_json(), str(directory), ignore=("max_wall_s",))
+        require(writer.medium_return == medium_return,
+                f"{directory}: the run was started with medium_return {writer.medium_return}, not {medium_return}")
         if writer.index["status"] == "done":
             return BehaviorRun(directory, writer.index, None)
         latest = sac.latest_epoch(resume_dir)
@@ -151,7 +163,8 @@ def train_behavior(
             {"epoch": epoch, "env_steps": sac.env_steps(state), "replay": had_replay, "device": meta["device"]})
         writer.finish("running", device=meta["device"], backend=meta["backend"])
     else:
-        writer = SnapshotWriter(directory, network, meta, cfg.medium_fraction)
+        require(medium_return is None or np.isfinite(medium_return), f"behavior: medium_return must be finite, got {medium_return}")
+        writer = SnapshotWriter(directory, network, meta, cfg.medium_fraction, medium_return)
         state, epoch, wall0 = program.start(), 0, 0.0
         # the evaluation before training (brax's too) enters the curve, without a snapshot; the learner-only
         # checkpoint of epoch 0 stops a broken Orbax install here rather than after the first epoch

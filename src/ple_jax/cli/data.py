@@ -21,6 +21,9 @@ class Build:
     seed: int = 0
     policies: Path | None = None
     """policy run directory (default experiments/behavior_policies/<task>); unused for random"""
+    medium_policies: Path | None = None
+    """a separate medium run for medium, medium-replay and medium-expert (default <task>-medium beside the
+    default policies when --policies is not given and it exists)"""
     size: int | None = None
     """total transitions (default D4RL's: 1M, medium-expert 2M, medium-replay 402k/302k/202k)"""
     overwrite: bool = False
@@ -50,7 +53,7 @@ def run_data(c: Build | Info) -> None:
         return
     out = c.out if c.out is not None else Path("data") / f"{c.name}.hdf5"
     cfg = BuildConfig.for_backend(num_envs=c.num_envs, chunk_steps=c.chunk_steps, episode_length=c.episode_length)
-    s = build_dataset(c.name, out, seed=c.seed, policies=c.policies, size=c.size, overwrite=c.overwrite, config=cfg, progress=c.progress)
+    s = build_dataset(c.name, out, seed=c.seed, policies=c.policies, medium_policies=c.medium_policies, size=c.size, overwrite=c.overwrite, config=cfg, progress=c.progress)
     mean = "n/a" if s["return_mean"] is None else f"{s['return_mean']:.1f}"
     score = "n/a" if s["normalized_score_d4rl"] is None else f"{s['normalized_score_d4rl']:.1f}"
     print(f"{s['name']}: {s['num_transitions']} transitions, {s['num_episodes']} episodes "

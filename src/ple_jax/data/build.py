@@ -16,6 +16,12 @@ expert}, built the way D4RL built its v2 MuJoCo data (SPEC §4); substitutions a
                    training order, stochastic, each for a share of the budget proportional to the env
                    steps it stands for (s_i - s_{i-1}, s_0 = 0; largest-remainder rounding, >= 1 each)
 
+D4RL trained its medium policy in a separate SAC run stopped early, and medium-replay is that run's
+buffer. A medium run (`<task>-medium` beside the task's run, or medium_policies=; trained with
+experiments/train_behavior.py --medium-of <expert run>, which labels 'medium' at 1/3 of that expert's
+return) supplies medium, medium-replay and the medium half of medium-expert; without one they come from
+the expert run's own snapshots, of which only the first one or two are at or below medium.
+
 Sizes (transitions) are D4RL's: 1M; medium-expert 2M; medium-replay hopper 402k, walker2d 302k,
 halfcheetah 202k (`size=` overrides, e.g. for tests).
 
@@ -163,6 +169,7 @@ class Part(NamedTuple):
     index: int  # position within the tag's streams
     snapshot: str | None  # snapshot name in the policy run; None for uniform actions
     transitions: int
+    run: str = "policies"  # which run holds the snapshot: 'policies' (expert run) or 'medium_policies'
 
 
 def parse_name(name: str) -> tuple[str, str]:
@@ -193,29 +200,36 @@ def _largest_remainder(total: int, weights: np.ndarray) -> np.ndarray:
     return base + 1
 
 
-def plan_parts(task: str, kind: str, size: int, index: dict | None) -> list[Part]:
-    """The parts of dataset task-kind with `size` transitions in all (index: the policy run's index.json)."""
+def plan_parts(task: str, kind: str, size: int, index: dict | None, medium_index: dict | None = None) -> list[Part]:
+    """The parts of dataset task-kind with `size` transitions in all (index: the policy run's index.json;
+    medium_index: a separate medium run's, for medium, medium-replay and medium-expert's medium half)."""
     if kind == "random":
         return [Part("random", "random", 0, None, size)]
-    assert index is not None
-    labels = index.get("labels", {})
-    for needed in {"medium-expert": ("medium", "expert"), "medium-replay": ("medium",)}.get(kind, (kind,)):
-        require(needed in labels, f"policy run for {task}: index.json has no '{needed}' label (labels: {sorted(labels)})")
-    if kind in ("medium", "expert"):
-        return [Part(kind, kind, 0, labels[kind], size)]
+    med, med_run = (index, "policies") if medium_index is None else (medium_index, "medium_policies")
+    needs = {"medium": [(med, "medium")], "medium-replay": [(med, "medium")], "expert": [(index, "expert")],
+             "medium-expert": [(med, "medium"), (index, "expert")]}[kind]
+    for ix, label in needs:
+        assert ix is not None
+        require(label in ix.get("labels", {}), f"policy run for {task}: index.json has no '{label}' label (labels: {sorted(ix.get('labels', {}))})")
+    if kind == "expert":
+        return [Part(kind, kind, 0, index["labels"]["expert"], size)]
+    if kind == "medium":
+        return [Part(kind, kind, 0, med["labels"]["medium"], size, med_run)]
     if kind == "medium-expert":
         require(size >= 2, f"{task}-medium-expert: size must be >= 2 (half medium, half expert), got {size}")
         half = size // 2
-        return [Part("medium", "medium", 0, labels["medium"], half), Part("expert", "expert", 0, labels["expert"], size - half)]
-    records = sorted(index["snapshots"], key=lambda r: int(r["env_steps"]))
-    medium_steps = next(int(r["env_steps"]) for r in records if r["name"] == labels["medium"])
+        return [Part("medium", "medium", 0, med["labels"]["medium"], half, med_run),
+                Part("expert", "expert", 0, index["labels"]["expert"], size - half)]
+    records = sorted(med["snapshots"], key=lambda r: int(r["env_steps"]))
+    medium_steps = next(int(r["env_steps"]) for r in records if r["name"] == med["labels"]["medium"])
     used = [r for r in records if int(r["env_steps"]) <= medium_steps]
     require(size >= len(used), f"{task}-medium-replay: size {size} is smaller than the {len(used)} snapshots it spreads over")
     steps = np.asarray([int(r["env_steps"]) for r in used], np.float64)
     weights = np.diff(np.concatenate([[0.0], steps]))
     require(bool((weights > 0).all()), f"policy run for {task}: snapshots' env_steps must increase, got {steps.tolist()}")
     shares = _largest_remainder(size, weights)
-    return [Part(f"medium-replay/{r['name']}", "medium-replay", i, r["name"], int(n)) for i, (r, n) in enumerate(zip(used, shares))]
+    return [Part(f"medium-replay/{r['name']}", "medium-replay", i, r["name"], int(n), med_run)
+            for i, (r, n) in enumerate(zip(used, shares))]
 
 
 # -- rollouts ------------------------------------------------------------------------------------
@@ -453,6 +467,15 @@ def default_policies(task: str) -> Path:
     return DEFAULT_POLICY_ROOT / task
 
 
+def default_medium_policies(task: str) -> Path | None:
+    """The committed medium run of a task (<root>/<task>-medium), when there is one."""
+    d = DEFAULT_POLICY_ROOT / f"{task}-medium"
+    return d if (d / "index.json").is_file() else None
+
+
+MEDIUM_KINDS = ("medium", "medium-replay", "medium-expert")
+
+
 def _load_run(task: str, policies: Path) -> dict:
     """index.json of a policy run, checked against the task's env."""
     from ple_jax.behavior import read_index
@@ -486,6 +509,7 @@ def build_dataset(
     *,
     seed: int = 0,
     policies: str | os.PathLike | None = None,
+    medium_policies: str | os.PathLike | None = None,
     size: int | None = None,
     overwrite: bool = False,
     config: BuildConfig | None = None,
@@ -495,7 +519,9 @@ def build_dataset(
     """Build dataset `name` into the HDF5 file `out`; returns its summary (the file's `build` attribute).
 
     policies: the policy run directory (index.json + snapshots); default experiments/behavior_policies/<task>;
-    unused for random. size: total transitions (default D4RL's). overwrite: replace an existing `out`.
+    unused for random. medium_policies: a separate medium run for medium, medium-replay and medium-expert's
+    medium half (default: <task>-medium beside the default policies when it exists and `policies` is not
+    given; else the medium label of `policies`). size: total transitions (default D4RL's). overwrite: replace an existing `out`.
     config: batching and file layout (default BuildConfig.for_backend()).
     reuse: {part tag: file} of datasets built earlier with the same seed, policies and config (e.g.
     {'medium': m.hdf5, 'expert': e.hdf5} for medium-expert): a part found there with the same key stream,
@@ -516,32 +542,42 @@ def build_dataset(
     require(size >= 1, f"--size must be >= 1, got {size}")
     obs_size, action_size, nq, nv = _env_sizes(task)
 
-    index, run_doc, snaps = None, None, {}
+    dirs: dict[str, Path] = {}
     if kind != "random":
-        policies = default_policies(task) if policies is None else Path(policies)
-        index = _load_run(task, policies)
-    parts = plan_parts(task, kind, size, index)
+        if medium_policies is None and policies is None:
+            medium_policies = default_medium_policies(task)
+        if medium_policies is not None and kind in MEDIUM_KINDS:
+            dirs["medium_policies"] = Path(medium_policies)
+        if kind in ("expert", "medium-expert") or "medium_policies" not in dirs:
+            dirs["policies"] = default_policies(task) if policies is None else Path(policies)
+    indexes = {role: _load_run(task, d) for role, d in dirs.items()}
+    parts = plan_parts(task, kind, size, indexes.get("policies"), indexes.get("medium_policies"))
+    snaps = {}
     for p in parts:
-        if p.snapshot is not None and p.snapshot not in snaps:
-            snap = load_snapshot(policies, p.snapshot)
-            snaps[p.snapshot] = (snap, _sha256(policies / snap.record["file"]))
-    if index is not None:
-        run_doc = {"name": policies.resolve().name, "task": index.get("task"), "status": index.get("status"),
-                   "labels": index.get("labels", {}), "network": index.get("network")}
+        if p.snapshot is not None and (p.run, p.snapshot) not in snaps:
+            snap = load_snapshot(dirs[p.run], p.snapshot)
+            snaps[(p.run, p.snapshot)] = (snap, _sha256(dirs[p.run] / snap.record["file"]))
+    run_docs = {role: {"name": dirs[role].resolve().name, "task": ix.get("task"), "status": ix.get("status"),
+                       "labels": ix.get("labels", {}), "network": ix.get("network")} for role, ix in indexes.items()}
+    if snaps:
         network = next(iter(snaps.values()))[0].network
+        others = {json.dumps(snap.network.to_json(), sort_keys=True) for snap, _ in snaps.values()}
+        require(len(others) == 1, f"{task}: the medium run's policy network differs from the expert run's ({sorted(others)})")
     else:
         network = PolicyNetwork(obs_size, action_size)  # shape only: random shares the policies' program
 
     ref = d4rl_reference(task)
     part_docs = []
     for p in parts:
-        snap, sha = snaps.get(p.snapshot, (None, None))
+        snap, sha = snaps.get((p.run, p.snapshot), (None, None))
         part_docs.append({
             "label": p.label, "key": [p.tag, p.index], "transitions": p.transitions,
             "actions": "uniform" if snap is None else "stochastic policy (tanh-Gaussian sample)",
             "snapshot": None if snap is None else {
                 "name": snap.record["name"], "file": snap.record["file"], "env_steps": int(snap.record["env_steps"]),
-                "eval_return": snap.record.get("eval_return"), "sha256": sha},
+                "eval_return": snap.record.get("eval_return"), "sha256": sha,
+                # only a medium run's parts name their run: files of one run keep the layout of earlier builds
+                **({"run": run_docs[p.run]["name"]} if p.run == "medium_policies" else {})},
         })
     identity = {"builder_version": BUILDER_VERSION, "task": task, "seed": seed, "config": cfg.to_json(),
                 "backend": jax.default_backend(), "versions": _versions()}
@@ -564,7 +600,7 @@ def build_dataset(
             if source is None and (source := _matching_part(part_file, doc, identity)) is not None:
                 print(f"{name}: part {i} ({p.label}) already built by an interrupted run, reusing {part_file}", file=sys.stderr)
             if source is None:
-                snap = snaps.get(p.snapshot, (None, None))[0]
+                snap = snaps.get((p.run, p.snapshot), (None, None))[0]
                 params = params_template(network) if snap is None else snap.params
                 progs = _programs(task, network, cfg.num_envs, cfg.chunk_steps, cfg.episode_length)
                 part_tmp = partial / f"part-{i:02d}.tmp"
@@ -590,7 +626,8 @@ def build_dataset(
                 "num_episodes": sum(d["episodes"] for d in part_docs), **total,
                 "d4rl_reference": {"random": ref.random, "expert": ref.expert},
                 "normalized_score_d4rl": None if mean is None else 100.0 * (mean - ref.random) / (ref.expert - ref.random),
-                "policy_run": run_doc, "parts": part_docs,
+                "policy_run": run_docs.get("policies", run_docs.get("medium_policies")), "parts": part_docs,
+                **({"medium_policy_run": run_docs["medium_policies"]} if "medium_policies" in run_docs else {}),
                 "env": f"ple_jax.envs.make_env({task!r}): gymnasium v5 physics on MJX; FreshAutoResetWrapper, "
                        f"{cfg.episode_length}-step limit",
             }
@@ -652,6 +689,7 @@ __all__ = [
     "Part",
     "TASKS",
     "build_dataset",
+    "default_medium_policies",
     "default_policies",
     "parse_name",
     "part_key",

@@ -7,7 +7,8 @@
 
 Per task, in this order: random, medium, expert, medium-expert (copied from the medium and expert
 files just built: the same bytes as rolling them out again), medium-replay. A task without a policy
-directory (<policies-root>/<task>/index.json) gets its random dataset only. A file that already holds
+directory (<policies-root>/<task>/index.json) gets its random dataset only; a medium run
+(<policies-root>/<task>-medium, see ple_jax.data.build) supplies the medium kinds when present. A file that already holds
 the requested dataset (same builder, seed, config, library versions, size and policy files) is kept,
 so an interrupted run continues where it stopped; --overwrite rebuilds. Afterwards every
 <out>/<name>.hdf5 present is summarised into <out>/summary.json and the table between the markers of
@@ -53,7 +54,7 @@ class BuildAll:
     policies_root: Path = Path("experiments/behavior_policies")
     """policy runs are <policies-root>/<task>"""
     policy_dirs: tuple[str, ...] = ()
-    """overrides as TASK=DIR, e.g. hopper=experiments/behavior_policies/hopper_cpu_smoke"""
+    """overrides as TASK=DIR or TASK-medium=DIR, e.g. hopper=experiments/behavior_policies/hopper_cpu_smoke"""
     seed: int = 0
     size: int | None = None
     """transitions per dataset instead of D4RL's (medium-expert: twice this); for quick runs"""
@@ -81,23 +82,25 @@ def _same_request(path: Path, want: dict) -> bool:
 def build_task(task: str, c: BuildAll, cfg: BuildConfig, log=print) -> list[str]:
     """Build the datasets of one task (see the module docstring); returns the names built or kept."""
     policies = _policy_dirs(c).get(task, c.policies_root / task)
+    medium = _policy_dirs(c).get(f"{task}-medium", c.policies_root / f"{task}-medium")
+    medium = medium if (medium / "index.json").is_file() else None
     have_policies = (policies / "index.json").is_file()
     done = []
     for kind in (k for k in ORDER if k in c.kinds):
         name = f"{task}-{kind}"
-        if kind != "random" and not have_policies:
+        if kind != "random" and not have_policies and not (medium is not None and kind in ("medium", "medium-replay")):
             log(f"{name}: skipped, no policy run at {policies}")
             continue
         size = None if c.size is None else (2 * c.size if kind == "medium-expert" else c.size)
         path = c.out / f"{name}.hdf5"
         reuse = {"medium": c.out / f"{task}-medium.hdf5", "expert": c.out / f"{task}-expert.hdf5"} if kind == "medium-expert" else None
         want = {"name": name, "seed": c.seed, "config": cfg.to_json(), "num_transitions": size or D4RL_TRANSITIONS[name]}
-        if path.exists() and not c.overwrite and _same_request(path, want) and _policies_unchanged(path, policies):
+        if path.exists() and not c.overwrite and _same_request(path, want) and _policies_unchanged(path, policies, medium):
             log(f"{name}: kept {path}")
             done.append(name)
             continue
         t0 = time.perf_counter()
-        s = build_dataset(name, path, seed=c.seed, policies=policies, size=size, overwrite=True, config=cfg, reuse=reuse, progress=c.progress)
+        s = build_dataset(name, path, seed=c.seed, policies=policies, medium_policies=medium, size=size, overwrite=True, config=cfg, reuse=reuse, progress=c.progress)
         log(f"{name}: {s['num_transitions']:,} transitions, {s['num_episodes']:,} episodes, mean return "
             f"{_fmt(s['return_mean'])} in {time.perf_counter() - t0:.0f} s -> {path}")
         done.append(name)
@@ -108,20 +111,27 @@ def _policy_dirs(c: BuildAll) -> dict[str, Path]:
     out = {}
     for item in c.policy_dirs:
         task, sep, d = item.partition("=")
-        require(sep == "=" and task in TASKS and d, f"--policy-dirs: expected TASK=DIR with TASK in {list(TASKS)}, got {item!r}")
+        require(sep == "=" and task.removesuffix("-medium") in TASKS and d,
+                f"--policy-dirs: expected TASK=DIR or TASK-medium=DIR with TASK in {list(TASKS)}, got {item!r}")
         out[task] = Path(d)
     return out
 
 
-def _policies_unchanged(path: Path, policies: Path) -> bool:
-    """Whether every snapshot a file was built from still has the same bytes in `policies`."""
-    from ple_jax.data.build import _sha256
+def _policies_unchanged(path: Path, policies: Path, medium: Path | None = None) -> bool:
+    """Whether every snapshot a file was built from still has the same bytes in its run (`policies`, or
+    `medium` for a medium run's parts), and the file used the medium run if and only if there is one."""
+    from ple_jax.data.build import MEDIUM_KINDS, _sha256
 
-    for p in read_summary(path)["parts"]:
+    summary = read_summary(path)
+    if summary.get("kind") in MEDIUM_KINDS and ("medium_policy_run" in summary) != (medium is not None):
+        return False
+    for p in summary["parts"]:
         snap = p["snapshot"]
         if snap is None:
             continue
-        f = policies / snap["file"]
+        if "run" in snap and (medium is None or snap["run"] != medium.resolve().name):
+            return False
+        f = (medium if "run" in snap else policies) / snap["file"]
         if not f.is_file() or _sha256(f) != snap["sha256"]:
             return False
     return True
@@ -167,17 +177,20 @@ def table(found: dict[str, dict], command: str) -> str:
                 continue
             marks = ""
             run = s["policy_run"]
-            if run is not None and ("smoke" in run["name"] or not str(run.get("status", "")).startswith("done")):
+            runs = [r for r in (run, s.get("medium_policy_run")) if r is not None]
+            if any("smoke" in r["name"] or not str(r.get("status", "")).startswith("done") for r in runs):
                 marks += "†"
                 notes.add("†")
             if s["num_transitions"] != D4RL_TRANSITIONS[name]:
                 marks += "‡"
                 notes.add("‡")
-            snaps = ", ".join(
-                "uniform actions" if p["snapshot"] is None else f"{p['snapshot']['name'].removeprefix('step_').lstrip('0') or '0'}"
-                for p in s["parts"]
-            )
-            who = "—" if run is None else run["name"]
+            by_run: dict[str, list[str]] = {}  # run name -> its snapshots' env steps, in part order
+            for p in s["parts"]:
+                snap = p["snapshot"]
+                who = "—" if snap is None else snap.get("run", run["name"])
+                by_run.setdefault(who, []).append(
+                    "uniform actions" if snap is None else snap["name"].removeprefix("step_").lstrip("0") or "0")
+            used = "; ".join(f"{who}: {', '.join(steps)}" for who, steps in by_run.items())
             mean = s["return_mean"]
             ours = "n/a"
             if mean is not None and task in refs:
@@ -186,7 +199,7 @@ def table(found: dict[str, dict], command: str) -> str:
             ret = "n/a" if mean is None else f"{mean:,.1f} ± {s['return_std']:,.1f}"
             lines.append(
                 f"| {name}{marks} | {s['num_transitions']:,} | {s['num_episodes']:,} ({s['complete_episodes']:,}) | "
-                f"{who}: {snaps} | {ret} | {_fmt(s['normalized_score_d4rl'])} | {ours} | {d4rl} |"
+                f"{used} | {ret} | {_fmt(s['normalized_score_d4rl'])} | {ours} | {d4rl} |"
             )
     backends = sorted({s["backend"] for s in found.values()})
     foot = [""]
@@ -208,13 +221,14 @@ def _run_notes(found: dict[str, dict]) -> list[str]:
     """One phrase per policy run used: name, status, best recorded eval return, medium/expert snapshots."""
     runs = {}
     for s in found.values():
-        run = s["policy_run"]
-        if run is None:
-            continue
-        evals = [p["snapshot"]["eval_return"] for p in s["parts"] if p["snapshot"] and p["snapshot"]["eval_return"] is not None]
-        entry = runs.setdefault(run["name"], {"run": run, "best": None})
-        if evals:
-            entry["best"] = max(evals + ([entry["best"]] if entry["best"] is not None else []))
+        for run in (s["policy_run"], s.get("medium_policy_run")):
+            if run is None:
+                continue
+            evals = [p["snapshot"]["eval_return"] for p in s["parts"] if p["snapshot"] and p["snapshot"]["eval_return"] is not None
+                     and p["snapshot"].get("run", s["policy_run"]["name"]) == run["name"]]
+            entry = runs.setdefault(run["name"], {"run": run, "best": None})
+            if evals:
+                entry["best"] = max(evals + ([entry["best"]] if entry["best"] is not None else []))
     out = []
     for name, e in sorted(runs.items()):
         labels = e["run"].get("labels", {})
@@ -269,7 +283,8 @@ def parse_args(argv: list[str] | None = None) -> BuildAll:
     ap.add_argument("--tasks", nargs="+", default=list(d.tasks))
     ap.add_argument("--kinds", nargs="+", default=list(d.kinds), help=f"datasets of each task to build (default all: {' '.join(KINDS)})")
     ap.add_argument("--policies-root", type=Path, default=d.policies_root, help="policy runs are <root>/<task>")
-    ap.add_argument("--policy-dirs", nargs="*", default=[], metavar="TASK=DIR", help="per-task policy run overrides")
+    ap.add_argument("--policy-dirs", nargs="*", default=[], metavar="TASK=DIR",
+                    help="per-task policy run overrides; TASK-medium=DIR for a task's medium run")
     ap.add_argument("--seed", type=int, default=d.seed)
     ap.add_argument("--size", type=int, default=None, help="transitions per dataset instead of D4RL's (medium-expert: twice)")
     ap.add_argument("--num-envs", type=int, default=None, help="default 32 on CPU, 2048 on GPU")
