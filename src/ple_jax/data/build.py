@@ -467,9 +467,9 @@ def default_policies(task: str) -> Path:
     return DEFAULT_POLICY_ROOT / task
 
 
-def default_medium_policies(task: str) -> Path | None:
-    """The committed medium run of a task (<root>/<task>-medium), when there is one."""
-    d = DEFAULT_POLICY_ROOT / f"{task}-medium"
+def default_medium_policies(task: str, root: Path = DEFAULT_POLICY_ROOT) -> Path | None:
+    """A task's medium run, <root>/<task>-medium, when it holds a run (index.json); else None."""
+    d = Path(root) / f"{task}-medium"
     return d if (d / "index.json").is_file() else None
 
 

@@ -31,6 +31,7 @@ from ple_jax.data.build import (
     TASKS,
     BuildConfig,
     build_dataset,
+    default_medium_policies,
     read_summary,
 )
 from ple_jax.errors import PleInputError, require
@@ -81,9 +82,11 @@ def _same_request(path: Path, want: dict) -> bool:
 
 def build_task(task: str, c: BuildAll, cfg: BuildConfig, log=print) -> list[str]:
     """Build the datasets of one task (see the module docstring); returns the names built or kept."""
-    policies = _policy_dirs(c).get(task, c.policies_root / task)
-    medium = _policy_dirs(c).get(f"{task}-medium", c.policies_root / f"{task}-medium")
-    medium = medium if (medium / "index.json").is_file() else None
+    overrides = _policy_dirs(c)
+    policies = overrides.get(task, c.policies_root / task)
+    medium = default_medium_policies(task, c.policies_root)
+    if f"{task}-medium" in overrides:
+        medium = overrides[f"{task}-medium"] if (overrides[f"{task}-medium"] / "index.json").is_file() else None
     have_policies = (policies / "index.json").is_file()
     done = []
     for kind in (k for k in ORDER if k in c.kinds):
@@ -187,8 +190,7 @@ def table(found: dict[str, dict], command: str) -> str:
             by_run: dict[str, list[str]] = {}  # run name -> its snapshots' env steps, in part order
             for p in s["parts"]:
                 snap = p["snapshot"]
-                who = "—" if snap is None else snap.get("run", run["name"])
-                by_run.setdefault(who, []).append(
+                by_run.setdefault(_part_run(s, p) or "—", []).append(
                     "uniform actions" if snap is None else snap["name"].removeprefix("step_").lstrip("0") or "0")
             used = "; ".join(f"{who}: {', '.join(steps)}" for who, steps in by_run.items())
             mean = s["return_mean"]
@@ -217,6 +219,12 @@ def table(found: dict[str, dict], command: str) -> str:
     return "\n".join(lines + foot)
 
 
+def _part_run(summary: dict, part: dict) -> str | None:
+    """The name of the run a part's snapshot came from (a medium run's parts name it); None for uniform actions."""
+    snap = part["snapshot"]
+    return None if snap is None else snap.get("run", summary["policy_run"]["name"])
+
+
 def _run_notes(found: dict[str, dict]) -> list[str]:
     """One phrase per policy run used: name, status, best recorded eval return, medium/expert snapshots."""
     runs = {}
@@ -225,7 +233,7 @@ def _run_notes(found: dict[str, dict]) -> list[str]:
             if run is None:
                 continue
             evals = [p["snapshot"]["eval_return"] for p in s["parts"] if p["snapshot"] and p["snapshot"]["eval_return"] is not None
-                     and p["snapshot"].get("run", s["policy_run"]["name"]) == run["name"]]
+                     and _part_run(s, p) == run["name"]]
             entry = runs.setdefault(run["name"], {"run": run, "best": None})
             if evals:
                 entry["best"] = max(evals + ([entry["best"]] if entry["best"] is not None else []))
