@@ -4,6 +4,7 @@
 #
 #   experiments/qd_walker.sh qd        # MAP-Elites over the SAC walker policy, QD_MINUTES per call (reruns continue)
 #   experiments/qd_walker.sh export    # the elites' rollouts -> $RUN/walker2d-qd.hdf5 (+ coverage.png in $RUN/qd)
+#   experiments/qd_walker.sh prune     # only the exported elites' genotypes -> $RUN/qd-elites (small: commit it)
 #   experiments/qd_walker.sh pretrain  # the PLE planner on it, PRETRAIN_MINUTES per call (reruns continue)
 #   experiments/qd_walker.sh people    # simulated people label, adapt, closed-loop compare on their own utility
 #   experiments/qd_walker.sh all
@@ -27,6 +28,10 @@ stage_export() {
   $PLE qd export --run "$RUN/qd" --out "$DATA" --episodes "${QD_EPISODES:-800}"
   $PLE data info "$DATA" | tee "$RUN/data_info.txt"
 }
+stage_prune() {
+  [ -d "$RUN/qd-elites" ] && { echo "prune: $RUN/qd-elites exists"; return; }
+  $PLE qd prune --run "$RUN/qd" --out "$RUN/qd-elites"
+}
 stage_pretrain() {
   TASK=walker2d RUN="$RUN" DATA="$DATA" PRETRAIN_MINUTES="${PRETRAIN_MINUTES:-4}" experiments/compare_cell.sh pretrain
 }
@@ -42,8 +47,8 @@ stage_people() {
 
 for s in "${@:-all}"; do
   case "$s" in
-    qd|export|pretrain|people) "stage_$s" ;;
-    all) stage_qd; stage_export; stage_pretrain; stage_people ;;
-    *) echo "unknown stage $s (qd | export | pretrain | people | all)" >&2; exit 2 ;;
+    qd|export|prune|pretrain|people) "stage_$s" ;;
+    all) stage_qd; stage_export; stage_prune; stage_pretrain; stage_people ;;
+    *) echo "unknown stage $s (qd | export | prune | pretrain | people | all)" >&2; exit 2 ;;
   esac
 done

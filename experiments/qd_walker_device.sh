@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # One lent-GPU call of the QD walker experiment (issue 7), logging into OUT as it goes so a call stopped at its
 # limit still returns what it did. Stages as in experiments/qd_walker.sh; the small artefacts are copied to OUT.
-#   experiments/on_device.sh experiments/qd_walker_device.sh $OUT qd export
+#   experiments/on_device.sh experiments/qd_walker_device.sh $OUT qd export prune
+#   (cat qd-elites.tgz.part-* | tar xzf - -C runs/qd-walker  puts the returned elites back)
 #   experiments/on_device.sh experiments/qd_walker_device.sh $OUT pretrain people    # same warm machine
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -17,5 +18,7 @@ for s in "$@"; do
     [ -f "$RUN/$f" ] && cp "$RUN/$f" "$OUT/$(echo "$f" | tr / _)"
   done
   [ -d "$RUN/people" ] && (cd "$RUN/people" && tar czf "$OUT/people.tgz" --exclude='*.sqlite*' . )
+  # the exported elites (zeroed genotypes compress away), in pieces under the 16 MiB a returned file may have
+  [ "$s" = prune ] && [ -d "$RUN/qd-elites" ] && tar czf - -C "$RUN" qd-elites | split -b 15M - "$OUT/qd-elites.tgz.part-"
 done
 log "end"

@@ -13,7 +13,7 @@ import pytest
 from brax.envs.base import Env, State
 from flax import struct
 
-from ple_jax.qd.map_elites import QDConfig, export_dataset, feet_contact, load_repertoire, plot_coverage, train_qd
+from ple_jax.qd.map_elites import QDConfig, export_dataset, feet_contact, load_repertoire, plot_coverage, prune_repertoire, train_qd
 
 
 def pose(z=1.2, pitch=0.0, right=(0.0, 0.0), left=(0.0, 0.0)):
@@ -154,3 +154,28 @@ def test_export_writes_a_d4rl_file_whose_infos_name_each_steps_cell(qd_run, tmp_
         assert json.loads(g.attrs["qd_run"])["chunk_episodes"] == 4
     plot_coverage(payload, QDConfig(grid=4), tmp_path / "c.png")
     assert (tmp_path / "c.png").stat().st_size > 3000
+
+
+def test_a_pruned_repertoire_keeps_only_the_exported_elites_and_exports_the_same_dataset(qd_run, tmp_path):
+    d, _, CFG = qd_run
+    s = prune_repertoire(d / "full", tmp_path / "elites")
+    full, _, it = load_repertoire(d / "full")
+    pruned, _, it_p = load_repertoire(tmp_path / "elites")
+    assert it_p == it and s["kept"] >= 1
+    np.testing.assert_array_equal(np.asarray(full["fitnesses"]), np.asarray(pruned["fitnesses"]))
+    fit = np.asarray(full["fitnesses"])
+    kept = np.isfinite(fit) & (fit >= s["min_return"])
+    for x, y in zip(jax.tree_util.tree_leaves(full["genotypes"]), jax.tree_util.tree_leaves(pruned["genotypes"])):
+        np.testing.assert_array_equal(np.asarray(y)[kept], np.asarray(x)[kept])
+        assert not np.asarray(y)[~kept].any()  # every other genotype is gone
+    assert (~kept).any()  # the toy repertoire has cells below the median, so something was removed
+    a, b = tmp_path / "a.hdf5", tmp_path / "b.hdf5"
+    export_dataset(d / "full", a, episodes=6, env=TOY)
+    export_dataset(tmp_path / "elites", b, episodes=6, env=TOY)
+    with h5py.File(a) as f, h5py.File(b) as g:
+        for k in ("observations", "actions", "rewards", "infos/cell"):
+            np.testing.assert_array_equal(f[k][:], g[k][:])
+    with pytest.raises(Exception, match="pruned"):
+        export_dataset(tmp_path / "elites", tmp_path / "c.hdf5", episodes=2, env=TOY, min_return=s["min_return"] - 1.0)
+    with pytest.raises(Exception, match="pruned"):
+        train_qd(CFG, tmp_path / "elites", progress=False, env=TOY)

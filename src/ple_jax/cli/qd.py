@@ -1,8 +1,9 @@
-"""`ple-jax qd train | export`: quality-diversity Walker2d gaits (QDax MAP-Elites over the SAC walker policy,
-ple_jax.qd.map_elites) and their D4RL-layout dataset for the human-preference experiment.
+"""`ple-jax qd train | export | prune`: quality-diversity Walker2d gaits (QDax MAP-Elites over the SAC walker
+policy, ple_jax.qd.map_elites) and their D4RL-layout dataset for the human-preference experiment.
 
     ple-jax qd train --run runs/qd-walker --iterations 500 --batch-size 256    # GPU: minutes; resumes
     ple-jax qd export --run runs/qd-walker --out data/walker2d-qd.hdf5 --episodes 800
+    ple-jax qd prune --run runs/qd-walker --out experiments/qd_walker_elites   # only the exported elites: commit it
 """
 
 from __future__ import annotations
@@ -42,9 +43,24 @@ class Export:
     """episodes rolled out per compiled call (≈ 0.2 MB of host memory per 1000-step episode)"""
 
 
-def run_qd(c: Train | Export) -> None:
+@dataclasses.dataclass(frozen=True)
+class Prune:
+    """Copy the repertoire keeping only the genotypes `export` rolls out (the rest zeroed; fitnesses and
+    descriptors kept, so `export` and the coverage plot of the copy equal the full run's)."""
+
+    run: Path
+    out: Path
+    min_return: float | None = None
+    """the export's floor (default: the median filled cell's return); the copy can't export below it"""
+
+
+def run_qd(c: Train | Export | Prune) -> None:
     from ple_jax.checkpoint import write_json_atomic
-    from ple_jax.qd.map_elites import export_dataset, load_repertoire, plot_coverage, train_qd
+    from ple_jax.qd.map_elites import export_dataset, load_repertoire, plot_coverage, prune_repertoire, train_qd
+
+    if isinstance(c, Prune):
+        print(json.dumps(prune_repertoire(c.run, c.out, c.min_return)))
+        return
 
     if isinstance(c, Train):
         s = train_qd(c.qd, c.run, progress=c.progress, max_minutes=c.max_minutes)
@@ -58,5 +74,6 @@ def run_qd(c: Train | Export) -> None:
           f"± {s['return_std']:.1f}, {s['transitions']} transitions -> {s['out']}")
 
 
-QDCommand = Union[Annotated[Train, tyro.conf.subcommand("train")], Annotated[Export, tyro.conf.subcommand("export")]]
+QDCommand = Union[Annotated[Train, tyro.conf.subcommand("train")], Annotated[Export, tyro.conf.subcommand("export")],
+                  Annotated[Prune, tyro.conf.subcommand("prune")]]
 COMMANDS = {"qd": (QDCommand, run_qd)}
