@@ -20,5 +20,10 @@ for s in "$@"; do
   [ -d "$RUN/people" ] && (cd "$RUN/people" && tar czf "$OUT/people.tgz" --exclude='*.sqlite*' . )
   # the exported elites (zeroed genotypes compress away), in pieces under the 16 MiB a returned file may have
   [ "$s" = prune ] && [ -d "$RUN/qd-elites" ] && tar czf - -C "$RUN" qd-elites | split -b 15M - "$OUT/qd-elites.tgz.part-"
+  if [ "$s" = pretrain ] && [ -d "$RUN/pretrain/checkpoints" ]; then  # the latest checkpoint and the run's own files
+    latest=$(ls "$RUN/pretrain/checkpoints" | grep -E '^[0-9]+$' | sort -n | tail -1)
+    (cd "$RUN" && tar czf - $(find pretrain -path pretrain/checkpoints -prune -o -type f -print) "pretrain/checkpoints/$latest") \
+      | split -b 15M - "$OUT/pretrain.tgz.part-"
+  fi
 done
 log "end"
