@@ -3,6 +3,7 @@ the committed SAC walker policy's MLP, on our MJX walker2d (gymnasium-v5 physics
 
     run = train_qd(QDConfig(iterations=500, batch_size=256), "runs/qd-walker")   # repertoire + metrics
     export_dataset("runs/qd-walker", "data/walker2d-qd.hdf5", episodes=800)      # D4RL-layout HDF5
+    prune_repertoire("runs/qd-walker", "experiments/qd_walker_elites")            # only the exported elites
 
 Genotype: the policy MLP's params (brax SAC policy network; its observation normaliser stays the
 snapshot's). The first population is the snapshot itself plus Gaussian perturbations of its weights
