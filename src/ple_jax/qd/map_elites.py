@@ -296,9 +296,12 @@ def export_cells(fitnesses, min_return: float | None, run_dir: str | Path) -> tu
     return cells[np.argsort(-fit[cells])], floor
 
 
+def _meta(run_dir: str | Path) -> dict:
+    return ckpt.read_meta(ckpt.manager(Path(run_dir) / "checkpoints", create=False))[1]
+
+
 def _pruned_floor(run_dir: str | Path) -> float | None:
-    mngr = ckpt.manager(Path(run_dir) / "checkpoints", create=False)
-    pruned = ckpt.read_meta(mngr)[1].get("pruned")
+    pruned = _meta(run_dir).get("pruned")
     return None if pruned is None else float(pruned["min_return"])
 
 
@@ -315,8 +318,7 @@ def prune_repertoire(run_dir: str | Path, out_dir: str | Path, min_return: float
     keep[cells] = True
     genotypes = jax.tree.map(lambda x: np.where(keep.reshape((-1,) + (1,) * (x.ndim - 1)), np.asarray(x), 0).astype(x.dtype),
                              payload["genotypes"])
-    meta = ckpt.read_meta(ckpt.manager(Path(run_dir) / "checkpoints", create=False))[1]
-    meta = {k: v for k, v in meta.items() if k not in ("format", "payload_sha256")}
+    meta = {k: v for k, v in _meta(run_dir).items() if k not in ("format", "payload_sha256")}
     meta["pruned"] = {"from": str(run_dir), "min_return": floor, "kept": int(cells.size)}
     out = ckpt.manager(Path(out_dir) / "checkpoints", max_to_keep=1)
     require(out.latest_step() is None, f"{out_dir}: already holds a checkpoint")
