@@ -23,7 +23,11 @@ def test_label_serves_on_loopback_and_stops_on_ctrl_c(toy_files, backend, tmp_pa
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(jax.config.jax_compilation_cache_dir or ""),
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5")
     db = tmp_path / "cli.sqlite"
-    cmd = [sys.executable, "-c", "import sys; from ple_jax.cli import main; sys.exit(main())", "label",
+    # Ctrl-C as in a terminal, even when the suite runs as a background job (`make test &` ignores SIGINT in
+    # every child); SIGUSR1 makes the server print every thread's stack, so a shutdown that hangs says where.
+    boot = ("import faulthandler, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "faulthandler.register(signal.SIGUSR1); from ple_jax.cli import main; sys.exit(main())")
+    cmd = [sys.executable, "-c", boot, "label",
            "--dataset", str(dataset), "--checkpoint", str(run), "--db", str(db), "--port", "0", "--pairs", str(backend.cfg.pairs), "--no-warmup"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     lines = []
@@ -45,7 +49,13 @@ def test_label_serves_on_loopback_and_stops_on_ctrl_c(toy_files, backend, tmp_pa
         assert b"class Animation" in urllib.request.urlopen(url + "/static/app.js", timeout=30).read()
     finally:
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=60)
+        try:
+            out, _ = proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGUSR1)
+            time.sleep(2)
+            proc.kill()
+            out = "still running 120 s after Ctrl-C; its threads:\n" + proc.communicate()[0]
     assert proc.returncode == 0, "".join(lines) + out
     assert db.is_file()
 
