@@ -84,3 +84,11 @@ def test_compare_runs_end_to_end_scores_people_closed_loop_and_short_runs_fit_on
     md = (out / "compare.md").read_text()
     assert len([l for l in md.splitlines() if l.startswith("| ple") or l.startswith("| diffuser")]) == 2
     assert "| eastbound |" in md and "| westbound |" in md
+    from ple_jax.evaluate.plots import people_table
+
+    table = people_table([doc])  # what the people.png written beside compare.json draws
+    assert (out / "people.png").stat().st_size > 0
+    for person in ("eastbound", "westbound"):
+        for name in rows:
+            (step, mean, _), = table[person][name]
+            assert step == doc["checkpoint_step"] and mean == rows[name]["people_utility"][person]["mean"]

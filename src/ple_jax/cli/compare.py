@@ -268,9 +268,13 @@ def run_compare(c: Compare) -> dict:
         write_json_atomic(out / "compare.json", doc)
         md = format_markdown(doc)
         (out / "compare.md").write_text(md)
+        if criteria is not None:
+            from ple_jax.evaluate.plots import plot_people_utility
+
+            plot_people_utility([doc], out / "people.png")
     print()
     print(md)
-    print(f"-> {out}/compare.json, {out}/compare.md, {out}/results/")
+    print(f"-> {out}/compare.json, {out}/compare.md, {out}/results/" + (f", {out}/people.png" if criteria is not None else ""))
     return doc
 
 

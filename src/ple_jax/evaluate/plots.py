@@ -1,8 +1,10 @@
-"""Plots from results JSON files (results.py): normalized score vs N_query, one line per method.
+"""Plots from results JSON files (results.py): normalized score vs N_query, one line per method; and each
+simulated person's own utility per method from `ple-jax compare --people` documents.
 
     plot_score_vs_queries(["runs/eval/ple_n10.json", "runs/eval/ple_n25.json", "runs/eval/diffuser.json"], "score.png")
+    plot_people_utility(["runs/a/closed-loop/compare.json", "runs/b/closed-loop/compare.json"], "people.png")
 
-Each file is one (method, N_query) cell: its 'method', 'n_query' and summary mean ± s.e. Methods
+Each results file is one (method, N_query) cell: its 'method', 'n_query' and summary mean ± s.e. Methods
 without N_query (the unadapted Diffuser) are drawn as a horizontal band across the plot.
 """
 
@@ -56,6 +58,75 @@ def plot_score_vs_queries(results, path, metric: str = "normalized", title: str 
     ax.set_ylabel("normalized score" if metric == "normalized" else metric)
     ax.set_title(title or ", ".join(tasks), fontsize=9)
     ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _load_doc(d) -> dict:
+    import json
+
+    return json.loads(Path(d).read_text()) if isinstance(d, (str, Path)) else d
+
+
+def people_table(docs: Iterable[dict]) -> dict[str, dict[str, list[tuple[int, float, float]]]]:
+    """{person: {line: [(checkpoint_step, mean, se)] sorted by step}} from compare documents with
+    'people_utility' rows. A line is the method, with its N_adapt when the documents differ in it (the
+    unadapted Diffuser has one line); a (line, step) seen twice keeps its first value. Persons whose
+    utility is undefined (no full segment) are left out of that point."""
+    docs = list(docs)
+    n_adapts = {d["config"].get("n_adapt") for d in docs}
+    table: dict[str, dict[str, dict[int, tuple[float, float]]]] = defaultdict(lambda: defaultdict(dict))
+    for doc in docs:
+        for row in doc["rows"]:
+            require("people_utility" in row, f"compare row {row['method']!r} has no people_utility (run `ple-jax compare --people`)")
+            line = row["method"]
+            if len(n_adapts) > 1 and row.get("adapt_updates"):
+                line = f"{line} (N_adapt {row['adapt_updates']})"
+            for person, cell in row["people_utility"].items():
+                if cell["mean"] is not None:
+                    table[person][line].setdefault(int(doc["checkpoint_step"]), (float(cell["mean"]), float(cell["se"] or 0.0)))
+    return {p: {m: sorted((s, *v) for s, v in pts.items()) for m, pts in lines.items()} for p, lines in table.items()}
+
+
+def plot_people_utility(docs, path, title: str | None = None) -> Path:
+    """One panel per simulated person: their own utility (mean ± s.e. over executed episodes) per method
+    against the planner's pretraining updates, from compare documents or their files; writes path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    docs = [_load_doc(d) for d in docs]
+    require(bool(docs), "plot_people_utility: no compare documents")
+    table = people_table(docs)
+    require(bool(table), "plot_people_utility: no person has a defined utility")
+    people = [p for p in docs[0]["users"] if p in table] + sorted(set(table) - set(docs[0]["users"]))
+    lines = sorted({m for p in table.values() for m in p})
+    steps = sorted({s for p in table.values() for pts in p.values() for s, _, _ in pts})
+    fig, axes = plt.subplots(1, len(people), figsize=(3.2 * len(people) + 0.6, 3.4), squeeze=False)
+    methods = sorted({line.split(" (")[0] for line in lines})
+    variants = sorted({line for line in lines if " (" in line}, key=lambda v: int(v.rsplit(" ", 1)[1][:-1]))
+    for ax, person in zip(axes[0], people):
+        for line in lines:
+            pts = table[person].get(line)
+            if pts:  # a colour per method; a larger N_adapt of the same method dashed, with squares
+                s, m, se = zip(*pts)
+                later = line in variants and any(v.split(" (")[0] == line.split(" (")[0] for v in variants[:variants.index(line)])
+                ax.errorbar(s, m, yerr=se, marker="s" if later else "o", ls="--" if later else "-", capsize=3,
+                            color=f"C{methods.index(line.split(' (')[0])}", label=line)
+        ax.set_title(person, fontsize=9)
+        ax.set_xlabel("pretraining updates")
+        if len(steps) > 1:
+            ax.set_xscale("log")
+        ax.set_xticks(steps, [f"{s / 1000:g}k" if s >= 1000 else str(s) for s in steps], fontsize=7)
+        ax.minorticks_off()
+    axes[0][0].set_ylabel("person's own utility (closed loop)")
+    axes[0][-1].legend(fontsize=7)
+    fig.suptitle(title or f"{docs[0]['task']}: simulated people, mean ± s.e. over executed episodes", fontsize=9)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

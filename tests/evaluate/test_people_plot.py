@@ -1,0 +1,38 @@
+"""Each person's utility against the pretraining budget, from hand-written `ple-jax compare --people` documents."""
+
+import pytest
+
+from ple_jax.errors import PleInputError
+from ple_jax.evaluate.plots import people_table, plot_people_utility
+
+
+def _doc(step: int, n_adapt: int, cells: dict) -> dict:
+    """cells: {method: {person: (mean, se)}}; diffuser rows have no adaptation updates."""
+    rows = [{"method": m, "adapt_updates": 0 if m == "diffuser" else n_adapt,
+             "people_utility": {p: {"mean": v[0], "se": v[1], "episodes": 5} for p, v in per.items()}} for m, per in cells.items()]
+    return {"task": "walker2d", "users": ["upright", "crouched"], "checkpoint_step": step, "config": {"n_adapt": n_adapt}, "rows": rows}
+
+
+def test_people_table_lines_per_method_and_n_adapt_sorted_by_step(tmp_path):
+    late = _doc(68500, 300, {"ple": {"upright": (0.4, 0.1), "crouched": (0.5, 0.2)}, "diffuser": {"upright": (0.3, 0.1), "crouched": (None, None)}})
+    early = _doc(19000, 300, {"ple": {"upright": (1.4, 0.3), "crouched": (-1.4, 0.2)}, "diffuser": {"upright": (1.1, 0.3), "crouched": (-1.2, 0.2)}})
+    # N_adapt 5000 at the late checkpoint; its diffuser row is the same unadapted planner: the first value is kept
+    long = _doc(68500, 5000, {"ple": {"upright": (0.45, 0.1), "crouched": (0.0, 0.1)}, "diffuser": {"upright": (9.0, 0.0), "crouched": (9.0, 0.0)}})
+    assert people_table([late, early]) == {
+        "upright": {"ple": [(19000, 1.4, 0.3), (68500, 0.4, 0.1)], "diffuser": [(19000, 1.1, 0.3), (68500, 0.3, 0.1)]},
+        "crouched": {"ple": [(19000, -1.4, 0.2), (68500, 0.5, 0.2)], "diffuser": [(19000, -1.2, 0.2)]},  # no full segment at 68500
+    }
+    t = people_table([late, early, long])
+    assert set(t["upright"]) == {"ple (N_adapt 300)", "ple (N_adapt 5000)", "diffuser"}
+    assert t["upright"]["ple (N_adapt 5000)"] == [(68500, 0.45, 0.1)] and t["upright"]["diffuser"][1] == (68500, 0.3, 0.1)
+    png = plot_people_utility([late, early, long], tmp_path / "plots" / "people.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_people_plot_refuses_documents_without_people_utility(tmp_path):
+    doc = _doc(100, 10, {"ple": {"upright": (0.1, 0.0)}})
+    del doc["rows"][0]["people_utility"]
+    with pytest.raises(PleInputError, match="people_utility"):
+        people_table([doc])
+    with pytest.raises(PleInputError, match="no compare documents"):
+        plot_people_utility([], tmp_path / "x.png")
