@@ -58,6 +58,13 @@ def plot_score_vs_queries(results, path, metric: str = "normalized", title: str 
     ax.set_ylabel("normalized score" if metric == "normalized" else metric)
     ax.set_title(title or ", ".join(tasks), fontsize=9)
     ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def _save(fig, path) -> Path:
+    """Lay out, write (PNG/PDF by suffix, folders made) and close a figure."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -127,9 +134,4 @@ def plot_people_utility(docs, path, title: str | None = None) -> Path:
     axes[0][0].set_ylabel("person's own utility (closed loop)")
     axes[0][-1].legend(fontsize=7)
     fig.suptitle(title or f"{docs[0]['task']}: simulated people, mean ± s.e. over executed episodes", fontsize=9)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
