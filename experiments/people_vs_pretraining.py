@@ -1,7 +1,7 @@
 """Each simulated person's own utility per method against the planner's pretraining budget, from several
 `ple-jax compare --people` runs of one experiment (same people and labels, checkpoints of different steps).
 
-    python experiments/people_vs_pretraining.py experiments/results/label-sim-walker-qd-cpu-s1{1,2,3}/closed-loop/compare.json \
+    python experiments/people_vs_pretraining.py experiments/results/label-sim-walker-qd-cpu-s1{1,2,3}/closed-loop{,-5000}/compare.json \
         --out experiments/results/label-sim-walker-qd-budget.png
 
 The plotting lives in ple_jax.evaluate.plots.plot_people_utility.
@@ -21,7 +21,7 @@ def main() -> None:
     p.add_argument("--title", default=None)
     a = p.parse_args()
     print(plot_people_utility(a.compare, a.out, a.title))
-    for person, lines in people_table(__import__("json").loads(open(f).read()) for f in a.compare).items():
+    for person, lines in people_table(a.compare).items():
         cells = "; ".join(f"{m}: " + ", ".join(f"{s}: {v:+.2f}±{e:.2f}" for s, v, e in pts) for m, pts in lines.items())
         print(f"{person}: {cells}")
 

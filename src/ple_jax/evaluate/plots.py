@@ -79,12 +79,12 @@ def _load_doc(d) -> dict:
     return json.loads(Path(d).read_text()) if isinstance(d, (str, Path)) else d
 
 
-def people_table(docs: Iterable[dict]) -> dict[str, dict[str, list[tuple[int, float, float]]]]:
-    """{person: {line: [(checkpoint_step, mean, se)] sorted by step}} from compare documents with
-    'people_utility' rows. A line is the method, with its N_adapt when the documents differ in it (the
+def people_table(docs: Iterable) -> dict[str, dict[str, list[tuple[int, float, float]]]]:
+    """{person: {line: [(checkpoint_step, mean, se)] sorted by step}} from compare documents (or their files)
+    with 'people_utility' rows. A line is the method, with its N_adapt when the documents differ in it (the
     unadapted Diffuser has one line); a (line, step) seen twice keeps its first value. Persons whose
     utility is undefined (no full segment) are left out of that point."""
-    docs = list(docs)
+    docs = [_load_doc(d) for d in docs]
     n_adapts = {d["config"].get("n_adapt") for d in docs}
     table: dict[str, dict[str, dict[int, tuple[float, float]]]] = defaultdict(lambda: defaultdict(dict))
     for doc in docs:
@@ -115,16 +115,17 @@ def plot_people_utility(docs, path, title: str | None = None) -> Path:
     lines = sorted({m for p in table.values() for m in p})
     steps = sorted({s for p in table.values() for pts in p.values() for s, _, _ in pts})
     fig, axes = plt.subplots(1, len(people), figsize=(3.2 * len(people) + 0.6, 3.4), squeeze=False)
-    methods = sorted({line.split(" (")[0] for line in lines})
-    variants = sorted({line for line in lines if " (" in line}, key=lambda v: int(v.rsplit(" ", 1)[1][:-1]))
+    method = {line: line.split(" (")[0] for line in lines}  # people_table's "ple (N_adapt 300)" -> ple, 300
+    n_adapt = {line: int(line.rsplit(" ", 1)[1][:-1]) for line in lines if line != method[line]}
+    colour = {m: f"C{i}" for i, m in enumerate(sorted(set(method.values())))}
     for ax, person in zip(axes[0], people):
         for line in lines:
             pts = table[person].get(line)
             if pts:  # a colour per method; a larger N_adapt of the same method dashed, with squares
                 s, m, se = zip(*pts)
-                later = line in variants and any(v.split(" (")[0] == line.split(" (")[0] for v in variants[:variants.index(line)])
+                later = line in n_adapt and n_adapt[line] > min(n for l, n in n_adapt.items() if method[l] == method[line])
                 ax.errorbar(s, m, yerr=se, marker="s" if later else "o", ls="--" if later else "-", capsize=3,
-                            color=f"C{methods.index(line.split(' (')[0])}", label=line)
+                            color=colour[method[line]], label=line)
         ax.set_title(person, fontsize=9)
         ax.set_xlabel("pretraining updates")
         if len(steps) > 1:
