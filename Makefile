@@ -20,7 +20,7 @@ demo: $(STAMP)
 	$(BIN)/ple-jax demo
 
 test: $(STAMP) browser-deps
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile tests
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder tests
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py

@@ -2,7 +2,22 @@
 
 import os
 
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+
+def _one_core_per_worker() -> str:
+    """Under pytest-xdist, pin worker i to its own share of this machine's cores (cores i, i+n, ...) and, when
+    that share is one core, run XLA:CPU single-threaded: two workers whose thread pools each span both cores
+    of a 2-core machine contend, and the suite ran 22 % slower that way (the small demo test, two copies at
+    once: 143 s vs 112 s). Subprocesses inherit both. Returns the extra XLA flags."""
+    worker, count = os.environ.get("PYTEST_XDIST_WORKER", ""), os.environ.get("PYTEST_XDIST_WORKER_COUNT")
+    if not (worker.startswith("gw") and count and hasattr(os, "sched_setaffinity")):
+        return ""
+    cores = sorted(os.sched_getaffinity(0))
+    share = cores[int(worker[2:]) % len(cores) :: int(count)] or cores
+    os.sched_setaffinity(0, share)
+    return " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1" if len(share) == 1 else ""
+
+
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1" + _one_core_per_worker())
 
 import pytest
 
@@ -49,3 +64,26 @@ def scored_toy(tmp_path_factory):
     save_d4rl(d / "toy.hdf5", ep)
     write_untrained_checkpoint(d / "run", ep, TINY_MODEL)
     return d / "toy.hdf5", d / "run", np.asarray((ep.rewards * ep.mask).sum(-1))
+
+
+# The slowest test files, slowest first (seconds on one core of the 2-core CI machine, measured with
+# `pytest -n 2 --dist loadfile --durations=40`). `make test` passes --no-loadscope-reorder so that
+# pytest-xdist hands files out in this order: the longest jobs start first and the two workers finish
+# together, instead of one worker running the one-test demo file alone at the end.
+SLOWEST_FIRST = (
+    "tests/test_demo.py",  # 139 s
+    "tests/faults/test_crash_resume.py",  # 122 s
+    "tests/test_adapt.py",  # 120 s
+    "tests/envs/test_gym_parity.py",  # 90 s
+    "tests/baselines/test_registry.py",  # 70 s
+    "tests/faults/test_bad_input_sweep.py",  # 60 s
+    "tests/test_ablate.py",  # 46 s
+    "tests/data/test_build.py",  # 43 s
+    "tests/faults/test_determinism.py",  # 38 s
+)
+
+
+def pytest_collection_modifyitems(items):
+    rank = {path: i for i, path in enumerate(SLOWEST_FIRST)}
+    order = {id(item): i for i, item in enumerate(items)}
+    items.sort(key=lambda item: (rank.get(item.nodeid.split("::")[0], len(rank)), order[id(item)]))

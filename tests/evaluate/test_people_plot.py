@@ -36,3 +36,20 @@ def test_people_plot_refuses_documents_without_people_utility(tmp_path):
         people_table([doc])
     with pytest.raises(PleInputError, match="no compare documents"):
         plot_people_utility([], tmp_path / "x.png")
+
+
+def test_people_table_against_a_config_value_of_a_guidance_sweep(tmp_path):
+    """x='sample.v': one document per guidance strength; the unadapted planner ran once (one point, a band)."""
+    def sweep(v: float, cells: dict) -> dict:
+        doc = _doc(139500, 300, cells)
+        doc["config"]["sample"] = {"u": 0.02, "v": v}
+        return doc
+
+    docs = [sweep(2.0, {"ple": {"upright": (0.9, 0.1)}}), sweep(0.5, {"ple": {"upright": (0.6, 0.2)}, "diffuser": {"upright": (0.5, 0.1)}})]
+    assert people_table(docs, "sample.v") == {"upright": {"ple": [(0.5, 0.6, 0.2), (2.0, 0.9, 0.1)], "diffuser": [(0.5, 0.5, 0.1)]}}
+    assert people_table(docs) == {"upright": {"ple": [(139500, 0.9, 0.1)], "diffuser": [(139500, 0.5, 0.1)]}}  # same step: first kept
+    assert plot_people_utility(docs, tmp_path / "v.png", x="sample.v").stat().st_size > 10_000
+    with pytest.raises(PleInputError, match="no 'sample.w'"):
+        people_table(docs, "sample.w")
+    with pytest.raises(PleInputError, match="'sample' is not a number"):
+        people_table(docs, "sample")

@@ -3,6 +3,7 @@ simulated person's own utility per method from `ple-jax compare --people` docume
 
     plot_score_vs_queries(["runs/eval/ple_n10.json", "runs/eval/ple_n25.json", "runs/eval/diffuser.json"], "score.png")
     plot_people_utility(["runs/a/closed-loop/compare.json", "runs/b/closed-loop/compare.json"], "people.png")
+    plot_people_utility(["runs/v0.5/compare.json", "runs/v2/compare.json"], "v.png", x="sample.v")
 
 Each results file is one (method, N_query) cell: its 'method', 'n_query' and summary mean ± s.e. Methods
 without N_query (the unadapted Diffuser) are drawn as a horizontal band across the plot.
@@ -79,15 +80,18 @@ def _load_doc(d) -> dict:
     return json.loads(Path(d).read_text()) if isinstance(d, (str, Path)) else d
 
 
-def people_table(docs: Iterable) -> dict[str, dict[str, list[tuple[int, float, float]]]]:
-    """{person: {line: [(checkpoint_step, mean, se)] sorted by step}} from compare documents (or their files)
-    with 'people_utility' rows. A line is the method, with its N_adapt when the documents differ in it (the
-    unadapted Diffuser has one line); a (line, step) seen twice keeps its first value. Persons whose
-    utility is undefined (no full segment) are left out of that point."""
+def people_table(docs: Iterable, x: str = "checkpoint_step") -> dict[str, dict[str, list[tuple[float, float, float]]]]:
+    """{person: {line: [(x, mean, se)] sorted by x}} from compare documents (or their files) with
+    'people_utility' rows. x is the document's value on the horizontal axis: a key of the document
+    ('checkpoint_step', the pretraining updates) or a dotted key of its config ('sample.v', PLE's guidance
+    strength). A line is the method, with its N_adapt when the documents differ in it (the unadapted Diffuser
+    has one line); a (line, x) seen twice keeps its first value. Persons whose utility is undefined (no full
+    segment) are left out of that point."""
     docs = [_load_doc(d) for d in docs]
     n_adapts = {d["config"].get("n_adapt") for d in docs}
-    table: dict[str, dict[str, dict[int, tuple[float, float]]]] = defaultdict(lambda: defaultdict(dict))
+    table: dict[str, dict[str, dict[float, tuple[float, float]]]] = defaultdict(lambda: defaultdict(dict))
     for doc in docs:
+        at = _x_value(doc, x)
         for row in doc["rows"]:
             require("people_utility" in row, f"compare row {row['method']!r} has no people_utility (run `ple-jax compare --people`)")
             line = row["method"]
@@ -95,13 +99,27 @@ def people_table(docs: Iterable) -> dict[str, dict[str, list[tuple[int, float, f
                 line = f"{line} (N_adapt {row['adapt_updates']})"
             for person, cell in row["people_utility"].items():
                 if cell["mean"] is not None:
-                    table[person][line].setdefault(int(doc["checkpoint_step"]), (float(cell["mean"]), float(cell["se"] or 0.0)))
+                    table[person][line].setdefault(at, (float(cell["mean"]), float(cell["se"] or 0.0)))
     return {p: {m: sorted((s, *v) for s, v in pts.items()) for m, pts in lines.items()} for p, lines in table.items()}
 
 
-def plot_people_utility(docs, path, title: str | None = None) -> Path:
+def _x_value(doc: dict, x: str) -> float:
+    """The compare document's value of x: doc[x], else doc['config'] followed along the dots of x."""
+    if x in doc:
+        return doc[x]
+    value = doc.get("config", {})
+    for part in x.split("."):
+        require(isinstance(value, dict) and part in value, f"compare document has no {x!r} (a key of it or of its config)")
+        value = value[part]
+    require(isinstance(value, (int, float)) and not isinstance(value, bool), f"compare document's {x!r} is not a number: {value!r}")
+    return value
+
+
+def plot_people_utility(docs, path, title: str | None = None, x: str = "checkpoint_step") -> Path:
     """One panel per simulated person: their own utility (mean ± s.e. over executed episodes) per method
-    against the planner's pretraining updates, from compare documents or their files; writes path."""
+    against x (people_table's: the planner's pretraining updates by default), from compare documents or their
+    files; writes path. A line measured at one x only (the unadapted planner of a guidance sweep) is drawn as
+    a horizontal band when the plot has several x."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -109,11 +127,12 @@ def plot_people_utility(docs, path, title: str | None = None) -> Path:
 
     docs = [_load_doc(d) for d in docs]
     require(bool(docs), "plot_people_utility: no compare documents")
-    table = people_table(docs)
+    table = people_table(docs, x)
     require(bool(table), "plot_people_utility: no person has a defined utility")
     people = [p for p in docs[0]["users"] if p in table] + sorted(set(table) - set(docs[0]["users"]))
     lines = sorted({m for p in table.values() for m in p})
-    steps = sorted({s for p in table.values() for pts in p.values() for s, _, _ in pts})
+    xs = sorted({s for p in table.values() for pts in p.values() for s, _, _ in pts})
+    steps = x == "checkpoint_step"  # pretraining updates: a log axis, ticks in thousands
     fig, axes = plt.subplots(1, len(people), figsize=(3.2 * len(people) + 0.6, 3.4), squeeze=False)
     method = {line: line.split(" (")[0] for line in lines}  # people_table's "ple (N_adapt 300)" -> ple, 300
     n_adapt = {line: int(line.rsplit(" ", 1)[1][:-1]) for line in lines if line != method[line]}
@@ -121,16 +140,20 @@ def plot_people_utility(docs, path, title: str | None = None) -> Path:
     for ax, person in zip(axes[0], people):
         for line in lines:
             pts = table[person].get(line)
-            if pts:  # a colour per method; a larger N_adapt of the same method dashed, with squares
+            if pts and len(pts) == 1 and len(xs) > 1:  # measured at one x: a band across the panel
+                _, m, se = pts[0]
+                ax.axhline(m, color=colour[method[line]], ls=":", lw=1, label=line)
+                ax.axhspan(m - se, m + se, color=colour[method[line]], alpha=0.15)
+            elif pts:  # a colour per method; a larger N_adapt of the same method dashed, with squares
                 s, m, se = zip(*pts)
                 later = line in n_adapt and n_adapt[line] > min(n for l, n in n_adapt.items() if method[l] == method[line])
                 ax.errorbar(s, m, yerr=se, marker="s" if later else "o", ls="--" if later else "-", capsize=3,
                             color=colour[method[line]], label=line)
         ax.set_title(person, fontsize=9)
-        ax.set_xlabel("pretraining updates")
-        if len(steps) > 1:
+        ax.set_xlabel("pretraining updates" if steps else x)
+        if steps and len(xs) > 1:
             ax.set_xscale("log")
-        ax.set_xticks(steps, [f"{s / 1000:g}k" if s >= 1000 else str(s) for s in steps], fontsize=7)
+        ax.set_xticks(xs, [f"{s / 1000:g}k" if steps and s >= 1000 else f"{s:g}" for s in xs], fontsize=7)
         ax.minorticks_off()
     axes[0][0].set_ylabel("person's own utility (closed loop)")
     axes[0][-1].legend(fontsize=7)
