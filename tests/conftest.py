@@ -6,8 +6,8 @@ import os
 def _one_core_per_worker() -> str:
     """Under pytest-xdist, pin worker i to its own share of this machine's cores (cores i, i+n, ...) and, when
     that share is one core, run XLA:CPU single-threaded: two workers whose thread pools each span both cores
-    of a 2-core machine contend, and the suite ran 22 % slower that way (the small demo test, two copies at
-    once: 143 s vs 112 s). Subprocesses inherit both. Returns the extra XLA flags."""
+    of a 2-core machine contend (two copies of the small demo test at once: 143 s each that way, 112 s pinned;
+    the whole suite here 883 s -> 787 s). Subprocesses inherit both. Returns the extra XLA flags."""
     worker, count = os.environ.get("PYTEST_XDIST_WORKER", ""), os.environ.get("PYTEST_XDIST_WORKER_COUNT")
     if not (worker.startswith("gw") and count and hasattr(os, "sched_setaffinity")):
         return ""
