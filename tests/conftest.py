@@ -66,8 +66,8 @@ def scored_toy(tmp_path_factory):
     return d / "toy.hdf5", d / "run", np.asarray((ep.rewards * ep.mask).sum(-1))
 
 
-# The slowest test files, slowest first (seconds on one core of the 2-core CI machine, measured with
-# `pytest -n 2 --dist loadfile --durations=40`). `make test` passes --no-loadscope-reorder so that
+# The slowest test files, slowest first (seconds per file on one pinned core of this project's 2-core
+# machine, roughly, from `pytest -n 2 --dist loadfile --durations=40`). `make test` passes --no-loadscope-reorder so that
 # pytest-xdist hands files out in this order: the longest jobs start first and the two workers finish
 # together, instead of one worker running the one-test demo file alone at the end.
 SLOWEST_FIRST = (

@@ -105,10 +105,8 @@ def people_table(docs: Iterable, x: str = "checkpoint_step") -> dict[str, dict[s
 
 def _x_value(doc: dict, x: str) -> float:
     """The compare document's value of x: doc[x], else doc['config'] followed along the dots of x."""
-    if x in doc:
-        return doc[x]
-    value = doc.get("config", {})
-    for part in x.split("."):
+    value = doc[x] if x in doc else doc.get("config", {})
+    for part in [] if x in doc else x.split("."):
         require(isinstance(value, dict) and part in value, f"compare document has no {x!r} (a key of it or of its config)")
         value = value[part]
     require(isinstance(value, (int, float)) and not isinstance(value, bool), f"compare document's {x!r} is not a number: {value!r}")
@@ -118,8 +116,8 @@ def _x_value(doc: dict, x: str) -> float:
 def plot_people_utility(docs, path, title: str | None = None, x: str = "checkpoint_step") -> Path:
     """One panel per simulated person: their own utility (mean ± s.e. over executed episodes) per method
     against x (people_table's: the planner's pretraining updates by default), from compare documents or their
-    files; writes path. A line measured at one x only (the unadapted planner of a guidance sweep) is drawn as
-    a horizontal band when the plot has several x."""
+    files; writes path. Against a config value, a line measured at one x only (the unadapted planner of a
+    guidance sweep, which v does not touch) is drawn as a horizontal band across the panel."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -140,7 +138,7 @@ def plot_people_utility(docs, path, title: str | None = None, x: str = "checkpoi
     for ax, person in zip(axes[0], people):
         for line in lines:
             pts = table[person].get(line)
-            if pts and len(pts) == 1 and len(xs) > 1:  # measured at one x: a band across the panel
+            if pts and len(pts) == 1 and len(xs) > 1 and not steps:  # a sweep's baseline, run once: a band
                 _, m, se = pts[0]
                 ax.axhline(m, color=colour[method[line]], ls=":", lw=1, label=line)
                 ax.axhspan(m - se, m + se, color=colour[method[line]], alpha=0.15)
