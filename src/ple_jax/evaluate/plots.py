@@ -130,7 +130,7 @@ def plot_people_utility(docs, path, title: str | None = None, x: str = "checkpoi
     people = [p for p in docs[0]["users"] if p in table] + sorted(set(table) - set(docs[0]["users"]))
     lines = sorted({m for p in table.values() for m in p})
     xs = sorted({s for p in table.values() for pts in p.values() for s, _, _ in pts})
-    steps = x == "checkpoint_step"  # pretraining updates: a log axis, ticks in thousands
+    by_updates = x == "checkpoint_step"  # pretraining updates: a log axis, ticks in thousands
     fig, axes = plt.subplots(1, len(people), figsize=(3.2 * len(people) + 0.6, 3.4), squeeze=False)
     method = {line: line.split(" (")[0] for line in lines}  # people_table's "ple (N_adapt 300)" -> ple, 300
     n_adapt = {line: int(line.rsplit(" ", 1)[1][:-1]) for line in lines if line != method[line]}
@@ -138,7 +138,7 @@ def plot_people_utility(docs, path, title: str | None = None, x: str = "checkpoi
     for ax, person in zip(axes[0], people):
         for line in lines:
             pts = table[person].get(line)
-            if pts and len(pts) == 1 and len(xs) > 1 and not steps:  # a sweep's baseline, run once: a band
+            if pts and len(pts) == 1 and len(xs) > 1 and not by_updates:  # a sweep's baseline, run once: a band
                 _, m, se = pts[0]
                 ax.axhline(m, color=colour[method[line]], ls=":", lw=1, label=line)
                 ax.axhspan(m - se, m + se, color=colour[method[line]], alpha=0.15)
@@ -148,10 +148,10 @@ def plot_people_utility(docs, path, title: str | None = None, x: str = "checkpoi
                 ax.errorbar(s, m, yerr=se, marker="s" if later else "o", ls="--" if later else "-", capsize=3,
                             color=colour[method[line]], label=line)
         ax.set_title(person, fontsize=9)
-        ax.set_xlabel("pretraining updates" if steps else x)
-        if steps and len(xs) > 1:
+        ax.set_xlabel("pretraining updates" if by_updates else x)
+        if by_updates and len(xs) > 1:
             ax.set_xscale("log")
-        ax.set_xticks(xs, [f"{s / 1000:g}k" if steps and s >= 1000 else f"{s:g}" for s in xs], fontsize=7)
+        ax.set_xticks(xs, [f"{s / 1000:g}k" if by_updates and s >= 1000 else f"{s:g}" for s in xs], fontsize=7)
         ax.minorticks_off()
     axes[0][0].set_ylabel("person's own utility (closed loop)")
     axes[0][-1].legend(fontsize=7)
