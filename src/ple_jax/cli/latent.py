@@ -15,6 +15,7 @@ import dataclasses
 import time
 from pathlib import Path
 
+from ple_jax.config import AdaptConfig, SampleConfig
 from ple_jax.errors import require
 
 FORMAT = "ple_jax.latent/1"
@@ -155,4 +156,65 @@ def run_latent(c: Latent) -> dict:
     return doc
 
 
-COMMANDS = {"latent": (Latent, run_latent)}
+@dataclasses.dataclass(frozen=True)
+class Steer:
+    """How far z can steer the planner toward each simulated person (analysis/steer.py): plans under f(τ_full) of
+    the episodes the person rates highest / lowest, the person's inverted PLE and the unadapted planner."""
+
+    checkpoint: Path
+    dataset: Path
+    labels: Path
+    """simulated people's labels (`ple-jax label-export` of a label-simulate run); user names are people's names"""
+    out: Path
+    task: str = "auto"
+    """the people's panel: walker2d | hopper | halfcheetah | pointmass; auto: from the dataset's file name"""
+    top: int = 8
+    plans: int = 128
+    chain: int = 4
+    seed: int = 0
+    step: int | None = None
+    sample: SampleConfig = SampleConfig(n_steps=10, u=0.02, v=1.0)
+    adapt: AdaptConfig = AdaptConfig(n_steps=300, batch_size=16, chunk_size=100, lr=2e-2)
+    u_values: tuple[float, ...] = ()
+    """extra PLE conditions at these loser weights u (the same inverted z's and v)"""
+
+
+def run_steer(c: Steer) -> dict:
+    import numpy as np
+
+    from ple_jax.analysis.steer import SteerConfig, plot_steer, steer_report
+    from ple_jax.checkpoint import write_json_atomic
+    from ple_jax.data.d4rl import load_d4rl
+    from ple_jax.data.labels import load_labels, validate_labels
+    from ple_jax.data.scores import task_name
+    from ple_jax.pretrain import load_pretrained
+
+    require(Path(c.dataset).is_file(), f"{c.dataset}: dataset file not found")
+    require(Path(c.labels).is_file(), f"{c.labels}: labels file not found")
+    task = task_name(Path(c.dataset).stem) if c.task == "auto" else c.task
+    cfg = SteerConfig(top=c.top, plans=c.plans, chain=c.chain, seed=c.seed, sample=c.sample, adapt=c.adapt, u_values=c.u_values).validate()
+    t0 = time.time()
+    pre = load_pretrained(c.checkpoint, c.step)
+    h = pre.trainer.model_cfg.horizon
+    d4rl, _ = load_d4rl(c.dataset, horizon=h)
+    people, label_h = load_labels(c.labels)
+    require(label_h == h, f"{c.labels}: labels of horizon {label_h}, the checkpoint's horizon is {h}")
+    for name, lab in people.items():
+        validate_labels(lab, np.asarray(d4rl.episodes.lengths), h, f"{c.labels} ({name})")
+    doc = steer_report(pre, d4rl.episodes, people, task, cfg)
+    doc.update(format="ple_jax.steer/1", task=task, checkpoint=str(c.checkpoint), checkpoint_step=pre.step,
+               dataset=str(c.dataset), labels=str(c.labels), seconds=time.time() - t0)
+    out = Path(c.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "steer.json", doc)
+    plot_steer(doc, out / "steer.png", f"{Path(c.dataset).stem}, checkpoint step {pre.step}: {c.plans} paired plans per bar "
+               f"(oracle: f(τ_full) of each person's top / bottom {c.top} episodes; dotted: those episodes' own utility)")
+    print(f"{'person':<14} " + " ".join(f"{k:>14}" for k in cfg.conditions) + f" {'reach':>14} {'PLE lift':>14}")
+    for name, r in doc["people"].items():
+        cells = [r["conditions"][k] for k in cfg.conditions] + [r["reach"], r["lift"]]
+        print(f"{name:<14} " + " ".join(f"{x['mean']:>+7.2f} ± {x['se']:.2f}" for x in cells))
+    print(f"-> {out}/steer.json, {out}/steer.png")
+    return doc
+
+
+COMMANDS = {"latent": (Latent, run_latent), "steer": (Steer, run_steer)}
