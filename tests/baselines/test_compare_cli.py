@@ -5,6 +5,8 @@ compiles every method and an MJX rollout per method (minutes on the 2-core CI ma
 
 import re
 
+import pytest
+
 from ple_jax.cli import main
 from ple_jax.cli.compare import COLUMNS, format_markdown, format_table
 
@@ -81,7 +83,17 @@ def test_compare_runs_end_to_end_scores_people_closed_loop_and_short_runs_fit_on
             np.testing.assert_allclose(crit["utility"]["per_episode"], sign * np.asarray(crit["feature/eastward"]["per_episode"]), rtol=1e-5, atol=1e-6)
             assert rows[name]["people_utility"][person]["episodes"] == 2
             np.testing.assert_allclose(rows[name]["people_utility"][person]["mean"], crit["utility"]["mean"], rtol=1e-6)
+            np.testing.assert_allclose(rows[name]["people_utility"][person]["per_episode"], np.ravel(crit["utility"]["per_episode"]), rtol=1e-6)
     md = (out / "compare.md").read_text()
+    # PLE minus the unadapted planner, paired episode by episode (same seeds, same start states)
+    from ple_jax.cli.compare import paired_difference
+
+    for person in ("eastbound", "westbound"):
+        a, b = (np.asarray(rows[m]["people_utility"][person]["per_episode"]) for m in ("ple", "diffuser"))
+        got = paired_difference(list(a), list(b))
+        assert got["episodes"] == 2 and got["mean"] == pytest.approx(float((a - b).mean()))
+        assert f"| {person} | {got['mean']:.2f} ± {got['se']:.2f} |" in md
+    assert "| person | ple − diffuser |" in md
     assert len([l for l in md.splitlines() if l.startswith("| ple") or l.startswith("| diffuser")]) == 2
     assert "| eastbound |" in md and "| westbound |" in md
     from ple_jax.evaluate.plots import people_table

@@ -222,7 +222,7 @@ def steer_report(pre, episodes, people: dict, task: str, cfg: SteerConfig = Stee
         r = out[name]
         progress(f"{name:>14}: reach {r['reach']['mean']:+.2f} ± {r['reach']['se']:.2f}, PLE lift {r['lift']['mean']:+.2f} ± {r['lift']['se']:.2f}; "
                  f"along the oracle axis z_w {r['z_distance']['z_w_along']:.2f}, z_l {r['z_distance']['z_l_along']:.2f}")
-    return {"config": {"top": cfg.top, "plans": cfg.plans, "chain": cfg.chain, "seed": cfg.seed, "u_values": list(cfg.u_values),
+    return {"config": {"people": names, "conditions": list(cfg.conditions), "top": cfg.top, "plans": cfg.plans, "chain": cfg.chain, "seed": cfg.seed, "u_values": list(cfg.u_values),
                        "sample": dataclasses.asdict(cfg.sample), "adapt": dataclasses.asdict(cfg.adapt)},
             "people": out}
 
@@ -235,14 +235,15 @@ def plot_steer(doc: dict, path: str | Path, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = list(doc["people"])
-    conditions = list(doc["people"][names[0]]["conditions"])
-    fig, ax = plt.subplots(figsize=(0.5 * len(names) * len(conditions) + 2.5, 3.8))
+    names = doc["config"].get("people") or list(doc["people"])  # JSON files may hold the keys sorted
+    have = doc["people"][names[0]]["conditions"]
+    conditions = [c for c in CONDITIONS if c in have] + sorted((c for c in have if c not in CONDITIONS), key=lambda c: float(c.split("=")[1]))
+    fig, ax = plt.subplots(figsize=(min(0.3 * len(names) * len(conditions) + 2.5, 14.0), 4.2))
     width = 0.8 / len(conditions)
     extra = [c for c in conditions if c not in CONDITIONS]
-    blues = plt.get_cmap("Blues")(np.linspace(0.45, 0.95, len(extra))) if extra else []
+    purples = plt.get_cmap("Purples")(np.linspace(0.35, 0.95, len(extra))) if extra else []
     colours = {"oracle-bottom": "#b2182b", "diffuser": "#878787", "ple": "#2166ac", "ple-clean-pairs": "#80cdc1", "oracle-top": "#1a9850",
-               **dict(zip(extra, blues))}
+               **dict(zip(extra, purples))}
     for j, c in enumerate(conditions):
         m = [doc["people"][n]["conditions"][c]["mean"] for n in names]
         e = [doc["people"][n]["conditions"][c]["se"] for n in names]
@@ -254,7 +255,7 @@ def plot_steer(doc: dict, path: str | Path, title: str) -> None:
     ax.set_xticks(np.arange(len(names)), names)
     ax.set_ylabel("person's own utility of generated plans")
     ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=7, ncol=min(len(conditions), 8), loc="upper center", bbox_to_anchor=(0.5, -0.1), frameon=False)
+    ax.legend(fontsize=7, ncol=min(len(conditions), 6), loc="upper center", bbox_to_anchor=(0.5, -0.1), frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

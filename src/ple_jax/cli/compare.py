@@ -244,7 +244,8 @@ def run_compare(c: Compare) -> dict:
             "final_metrics": {k: _tail_mean(v) for k, v in state.metrics.items() if k != "time/chunk_s"},
         }
         if criteria is not None:  # each person's own utility of their executed episodes (NaN: no full segment)
-            row["people_utility"] = {n: _nan_mean_se(run.criteria["utility"][i]) for i, n in enumerate(names)}
+            row["people_utility"] = {n: {**_nan_mean_se(run.criteria["utility"][i]), "per_episode": _finite_or_none(run.criteria["utility"][i])}
+                                     for i, n in enumerate(names)}
         rows.append(row)
         print(format_table(rows[-1:]), flush=True)
         doc = {
@@ -276,6 +277,21 @@ def run_compare(c: Compare) -> dict:
     print(md)
     print(f"-> {out}/compare.json, {out}/compare.md, {out}/results/" + (f", {out}/people.png" if criteria is not None else ""))
     return doc
+
+
+def _finite_or_none(x) -> list:
+    import numpy as np
+
+    return [float(a) if np.isfinite(a) else None for a in np.asarray(x, np.float64).reshape(-1)]
+
+
+def paired_difference(a: list, b: list) -> dict:
+    """Mean ± s.e. of a − b over the episodes where both are finite (None: no full segment). Episodes of the same
+    index start from the same state: compare evaluates every method on the same seeds."""
+    import numpy as np
+
+    require(len(a) == len(b), f"paired_difference: {len(a)} and {len(b)} episodes")
+    return _nan_mean_se([x - y for x, y in zip(a, b) if x is not None and y is not None] or [np.nan])
 
 
 def _nan_mean_se(x) -> dict:
@@ -350,6 +366,14 @@ def format_markdown(doc: dict) -> str:
                   "| person | " + " | ".join(r["method"] for r in doc["rows"]) + " |", "|---|" + "---|" * len(doc["rows"])]
         for n in doc["users"]:
             lines.append(f"| {n} | " + " | ".join(_fmt2(r["people_utility"][n]) for r in doc["rows"]) + " |")
+        first, others = doc["rows"][0], doc["rows"][1:]
+        if others and all("per_episode" in r["people_utility"][n] for r in doc["rows"] for n in doc["users"]):
+            lines += ["", f"{first['method']} minus each other method, paired (the same evaluation seeds, so episode i of every method "
+                      "starts from the same state; mean ± s.e. over the episodes both score):", "",
+                      "| person | " + " | ".join(f"{first['method']} − {r['method']}" for r in others) + " |", "|---|" + "---|" * len(others)]
+            for n in doc["users"]:
+                cells = [_fmt2(paired_difference(first["people_utility"][n]["per_episode"], r["people_utility"][n]["per_episode"])) for r in others]
+                lines.append(f"| {n} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
