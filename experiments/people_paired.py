@@ -1,0 +1,54 @@
+"""Paired per-person differences of closed-loop `ple-jax compare --people` runs, from their results/<method>.json
+(episode i of every method starts from the same state when the runs share the evaluation seed). Works on runs
+made before compare.md had its own paired table, and across runs (PLE from one run, the baselines from another).
+
+    python experiments/people_paired.py RUN_DIR [--ple-from OTHER_RUN_DIR]   # markdown table on stdout
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ple_jax.cli.compare import paired_difference
+
+
+def per_episode(run: Path, method: str) -> tuple[dict, dict, list]:
+    """-> ({person: [utility or None] per episode}, {person: mean episode length}, evaluation seeds) of one method."""
+    doc = json.loads((run / "results" / f"{method}.json").read_text())
+    utility = {n: [None if v is None or not np.isfinite(v) else float(v) for v in np.ravel(np.asarray(u["criteria"]["utility"]["per_episode"], dtype=float))]
+               for n, u in doc["users"].items()}
+    return utility, {n: float(np.mean(u["lengths"])) for n, u in doc["users"].items()}, doc["config"]["eval"]["seeds"]
+
+
+def mean_se(xs: list) -> dict:
+    v = np.asarray([x for x in xs if x is not None], np.float64)
+    return {"mean": float(v.mean()), "se": float(v.std(ddof=1) / np.sqrt(v.size))} if v.size > 1 else {"mean": None}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--ple-from", type=Path, default=None, help="take the ple rows from this run (same seeds) instead")
+    ap.add_argument("--methods", nargs="+", default=["diffuser", "guided"])
+    a = ap.parse_args()
+    ple, ple_len, ple_seeds = per_episode(a.ple_from or a.run, "ple")
+    others = {m: per_episode(a.run, m) for m in a.methods}
+    for m, (_, _, seeds) in others.items():
+        if seeds != ple_seeds:
+            raise SystemExit(f"{m} was evaluated on seeds {seeds}, ple on {ple_seeds}: not paired")
+    fmt = lambda c: "n/a" if c["mean"] is None else f"{c['mean']:+.2f} ± {c['se']:.2f}"
+    head = ["person", "ple"] + a.methods + [f"ple − {m}" for m in a.methods] + ["episode lengths " + " / ".join(["ple"] + a.methods)]
+    print("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
+    for n in ple:
+        means = [mean_se(ple[n])] + [mean_se(others[m][0][n]) for m in a.methods]
+        diffs = [paired_difference(ple[n], others[m][0][n]) for m in a.methods]
+        lengths = " / ".join(f"{x:.0f}" for x in [ple_len[n]] + [others[m][1][n] for m in a.methods])
+        print(f"| {n} | " + " | ".join(fmt(c) for c in means + diffs) + f" | {lengths} |")
+
+
+if __name__ == "__main__":
+    main()
