@@ -4,22 +4,23 @@ person's inverted PLE uses.
 Preference inversion can only move plans as far as the planner's conditioning lets it. This analysis separates
 the two stages of the method for each person of a panel (label/people.py):
 
-    oracle-top     z_w = z_l = f(τ_full) of one of the `top` dataset episodes the person rates highest
-    oracle-bottom  the same for the `top` episodes the person rates lowest
-    ple            the (z_w, z_l) inverted from the person's labels (adapt.adapt_users, frozen planner)
-    ple@u=…        the same z's at other loser weights u (SteerConfig.u_values; the paper's ablation of u)
+    oracle-top       z_w = z_l = f(τ_full) of one of the `top` dataset episodes the person rates highest
+    oracle-bottom    the same for the `top` episodes the person rates lowest
+    ple              the (z_w, z_l) inverted from the person's labels (adapt.adapt_users, frozen planner)
     ple-clean-pairs  a PLE inverted the same way from as many clean pairs: a random segment of a top episode
-                   over one of a bottom episode (what the inversion finds when every winner shows the person's ideal)
-    diffuser       the unadapted planner ε(∅)
+                     over one of a bottom episode (what the inversion finds when every winner shows the ideal)
+    ple@u=…          the labels' z's at other loser weights u (SteerConfig.u_values; the paper's ablation of u)
+    diffuser         the unadapted planner ε(∅)
 
 Every condition generates plans from the same dataset start states with the same noise (paired), chained as the
 labelling app's survey chains them, and is scored with the person's own utility (standardised features, as
 when they labelled). `reach` = oracle-top − oracle-bottom says how strongly the planner responds to z along
 that person's utility; `lift` = ple − diffuser how far the inversion moved it. A planner with a large reach and
 PLE lift near zero points at the inversion or the labels (ple-clean-pairs tells which); a reach near zero at
-pretraining (the planner ignores z). Where the
-inverted z's lie is reported along the oracle axis: position 0 at the bottom episodes' mean z, 1 at the top's
-(z_w above z_l means the inversion ordered the person's winners above their losers along it).
+pretraining (the planner ignores z). Where the inverted z's lie is reported along the oracle axis: position 0 at
+the bottom episodes' mean z, 1 at the top's (z_w above z_l: the inversion ordered winners above losers along it).
+These are scores of generated plans, open loop; executed closed-loop behaviour (`ple-jax compare --people`) can
+rank the conditions differently (docs/LABELLING.md, session 15).
 
     doc = steer_report(pre, episodes, people={"upright": labels, ...}, task="walker2d", cfg=SteerConfig())
 """
@@ -98,34 +99,6 @@ def oracle_pairs(rng: np.random.Generator, tops: list, bottoms: list, lengths: n
     return WinnerLoser(e_w.astype(np.int32), s_w.astype(np.int32), e_l.astype(np.int32), s_l.astype(np.int32), valid)
 
 
-def make_chain_sampler(pre, cfg: SampleConfig, chain: int):
-    """-> generate(z_w, z_l [N, d_e], u, v [N], starts [N, S] raw states, key) -> observations [N, T, S] raw,
-    T = chain·(H−1)+1: `chain` PLE-guided plans, each starting at the previous plan's last state."""
-    from ple_jax.diffusion import ple_guided_eps, sample
-
-    planner, schedule, norm = pre.trainer.planner, pre.trainer.schedule, pre.normalizer
-    mcfg = pre.trainer.model_cfg
-    s, d, h = mcfg.obs_dim, mcfg.transition_dim, mcfg.horizon
-
-    @jax.jit
-    def once(params, z_w, z_l, u, v, x, key):
-        return sample(ple_guided_eps(planner, params, z_w, z_l, u, v), schedule, cfg, key, x, h, s, clip=norm.bounded)
-
-    def generate(z_w, z_l, u, v, starts, key) -> np.ndarray:
-        x = norm.slice(0, s).normalize(jnp.asarray(starts, jnp.float32))
-        if d > s:
-            x = jnp.concatenate([x, jnp.zeros((x.shape[0], d - s))], -1)
-        args = [jnp.asarray(a, jnp.float32) for a in (z_w, z_l, u, v)]
-        pieces = []
-        for i in range(chain):
-            p = once(pre.params, *args, x, jax.random.fold_in(key, i))
-            pieces.append(p if i == chain - 1 else p[:, :-1])
-            x = p[:, -1]
-        return np.asarray(norm.slice(0, s).unnormalize(jnp.concatenate(pieces, axis=1)[..., :s]))
-
-    return generate
-
-
 def _mean_se(x: np.ndarray) -> dict:
     x = np.asarray(x, np.float64)
     return {"mean": float(x.mean()), "se": float(x.std(ddof=1) / np.sqrt(x.size))}
@@ -138,6 +111,7 @@ def steer_report(pre, episodes, people: dict, task: str, cfg: SteerConfig = Stee
     from ple_jax.adapt import adapt_users, make_adapt
     from ple_jax.analysis.latent import episode_embeddings
     from ple_jax.data.labels import to_winner_loser
+    from ple_jax.label.backend import make_chain_sampler, random_dataset_states
     from ple_jax.label.people import panel, person_utility, standardiser
     from ple_jax.pretrain import prepare_data
 
@@ -173,11 +147,7 @@ def steer_report(pre, episodes, people: dict, task: str, cfg: SteerConfig = Stee
     z_w_all, z_l_all = np.asarray(state.z_w), np.asarray(state.z_l)
 
     # the same start states (dataset states with at least one real step after them) and noise for every condition
-    rng = np.random.default_rng(cfg.seed)
-    cum = np.cumsum(lengths)
-    flat = rng.integers(0, cum[-1], cfg.plans)
-    ep = np.searchsorted(cum, flat, side="right")
-    t = flat - np.concatenate([[0], cum[:-1]])[ep]
+    ep, t = random_dataset_states(np.random.default_rng(cfg.seed), lengths, cfg.plans)
     starts = obs[ep, t]
     generate = make_chain_sampler(pre, cfg.sample, cfg.chain)
     key = jax.random.PRNGKey(cfg.seed + 1)

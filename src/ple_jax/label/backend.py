@@ -74,6 +74,42 @@ def fingerprint(obs: np.ndarray, act: np.ndarray, lengths: np.ndarray) -> str:
     return h.hexdigest()
 
 
+def make_chain_sampler(pre, cfg: SampleConfig, chain: int):
+    """-> generate(z_w, z_l [N, d_e], u, v [N], starts [N, S] raw states, key) -> observations [N, T, S] raw,
+    T = chain·(H−1)+1: `chain` PLE-guided plans (one compiled program), each from the previous plan's last state."""
+    from ple_jax.diffusion import ple_guided_eps, sample
+
+    planner, schedule, norm = pre.trainer.planner, pre.trainer.schedule, pre.normalizer
+    mcfg = pre.trainer.model_cfg
+    s, d, h = mcfg.obs_dim, mcfg.transition_dim, mcfg.horizon
+
+    @jax.jit
+    def once(params, z_w, z_l, u, v, x, key):
+        return sample(ple_guided_eps(planner, params, z_w, z_l, u, v), schedule, cfg, key, x, h, s, clip=norm.bounded)
+
+    def generate(z_w, z_l, u, v, starts, key) -> np.ndarray:
+        x = norm.slice(0, s).normalize(jnp.asarray(starts, jnp.float32))
+        if d > s:
+            x = jnp.concatenate([x, jnp.zeros((x.shape[0], d - s))], -1)
+        args = [jnp.asarray(a, jnp.float32) for a in (z_w, z_l, u, v)]
+        pieces = []
+        for i in range(chain):
+            p = once(pre.params, *args, x, jax.random.fold_in(key, i))
+            pieces.append(p if i == chain - 1 else p[:, :-1])
+            x = p[:, -1]
+        return np.asarray(norm.slice(0, s).unnormalize(jnp.concatenate(pieces, axis=1)[..., :s]))
+
+    return generate
+
+
+def random_dataset_states(rng: np.random.Generator, lengths: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """n states drawn uniformly over the real steps of episodes of these lengths [E] -> (episode [n], t [n])."""
+    cum = np.cumsum(lengths)
+    flat = rng.integers(0, cum[-1], n)
+    ep = np.searchsorted(cum, flat, side="right")
+    return ep, flat - np.concatenate([[0], cum[:-1]])[ep]
+
+
 def pad_pairs(labels: PreferenceLabels, n: int) -> WinnerLoser:
     """One person's labels -> WinnerLoser [1, max(n, N)] (fixed shape: one compiled adaptation)."""
     wl = to_winner_loser([labels])
@@ -123,7 +159,7 @@ class LabelBackend:
         self.adapter = make_adapt(self.cfg.adapt, self.pre.trainer.planner, self.pre.trainer.schedule)
         self.rows = max(self.cfg.show, len(self.cfg.methods))
         self._lock = threading.Lock()
-        self._gen = jax.jit(self._generate_once)
+        self._chain = make_chain_sampler(self.pre, self.cfg.sample, self.cfg.chain)
         self._baselines = dict(baselines or {})
         self._baseline_gen: dict[str, Callable] = {}
         self._baseline_state: dict[tuple[int, str], object] = {}  # (adaptation id, method) -> one user's state
@@ -173,43 +209,23 @@ class LabelBackend:
 
     # ----- generation -----
 
-    def _generate_once(self, params, z_w, z_l, u, v, x_cond, key):
-        from ple_jax.diffusion import ple_guided_eps, sample
-
-        eps = ple_guided_eps(self.pre.trainer.planner, params, z_w, z_l, u, v)
-        return sample(eps, self.pre.trainer.schedule, self.cfg.sample, key, x_cond, self.horizon, self.mcfg.obs_dim, clip=self.pre.normalizer.bounded)
-
     def generate(self, z_w, z_l, methods: list[str], starts: np.ndarray, key) -> np.ndarray:
         """One plan chain per row: methods [R] names, starts [R, S] states -> observations [R, T, S],
         T = chain·(H−1)+1. Rows are padded to `self.rows` (one compiled program)."""
         r = len(methods)
         require(0 < r <= self.rows, f"generate: 1..{self.rows} rows, got {r}")
-        s, d, n = self.mcfg.obs_dim, self.mcfg.transition_dim, self.rows
+        n = self.rows
         uv = np.asarray([METHODS[m](self.cfg.sample) for m in methods] + [(0.0, -1.0)] * (n - r), np.float32)
-        norm = self.pre.normalizer
         starts = np.concatenate([starts, np.repeat(starts[:1], n - r, 0)]) if r < n else starts
-        x = norm.slice(0, s).normalize(jnp.asarray(starts, jnp.float32))
-        if d > s:
-            x = jnp.concatenate([x, jnp.zeros((n, d - s))], -1)
-        zw = jnp.broadcast_to(jnp.asarray(z_w, jnp.float32), (n, self.mcfg.d_e))
-        zl = jnp.broadcast_to(jnp.asarray(z_l, jnp.float32), (n, self.mcfg.d_e))
-        pieces = []
+        zw = np.broadcast_to(np.asarray(z_w, np.float32), (n, self.mcfg.d_e))
+        zl = np.broadcast_to(np.asarray(z_l, np.float32), (n, self.mcfg.d_e))
         with self._lock:
-            for i in range(self.cfg.chain):
-                p = self._gen(self.pre.params, zw, zl, jnp.asarray(uv[:, 0]), jnp.asarray(uv[:, 1]), x, jax.random.fold_in(key, i))
-                pieces.append(p if i == self.cfg.chain - 1 else p[:, :-1])
-                x = p[:, -1]
-            plans = jnp.concatenate(pieces, axis=1)
-            obs = np.asarray(norm.slice(0, s).unnormalize(plans[..., :s]))
+            obs = self._chain(zw, zl, uv[:, 0], uv[:, 1], starts, key)
         return obs[:r]
 
     def random_states(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
         """n dataset states drawn uniformly over real steps -> (episode [n], t [n])."""
-        cum = np.cumsum(self.lengths)
-        flat = rng.integers(0, cum[-1], n)
-        ep = np.searchsorted(cum, flat, side="right")
-        t = flat - np.concatenate([[0], cum[:-1]])[ep]
-        return ep, t
+        return random_dataset_states(rng, self.lengths, n)
 
     def draw(self, obs: np.ndarray) -> dict:
         """A generated trajectory obs [T, S] as drawable JSON (root x starts at 0)."""
