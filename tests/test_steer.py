@@ -109,6 +109,15 @@ def test_steer_command_writes_report_and_plot(toy, capsys):
     assert doc["format"] == "ple_jax.steer/1" and doc["checkpoint_step"] == 0 and set(doc["people"]) == set(PEOPLE)
     assert doc["config"]["u_values"] == [0.02, 3.0] and doc["people"]["eastbound"]["conditions"]["ple@u=3"]["se"] > 0
     assert (out / "steer.png").stat().st_size > 5000
+    # the clean pairs, as labels: winners from the person's top episodes, losers from their bottom ones
+    from ple_jax.data.labels import load_labels
+
+    clean, horizon = load_labels(out / "clean-pairs.json")
+    assert horizon == 8 and set(clean) == set(PEOPLE)
+    for name, lab in clean.items():
+        r = doc["people"][name]
+        assert lab.num_pairs == 12 and set(np.asarray(lab.label)) == {1.0}
+        assert set(np.asarray(lab.episode_1)) <= set(r["top_episodes"]) and set(np.asarray(lab.episode_2)) <= set(r["bottom_episodes"])
     assert "PLE lift" in capsys.readouterr().out
     assert main(argv[:-3] + ["--top", "3"]) == 2
     assert "multiple of top" in capsys.readouterr().err

@@ -187,7 +187,9 @@ def steer_report(pre, episodes, people: dict, task: str, cfg: SteerConfig = Stee
                            "top_to_bottom": float(np.linalg.norm(zt - zb)), "z_w_along": along(z_w_all[i]), "z_l_along": along(z_l_all[i])},
             "z_w": z_w_all[i].tolist(),
             "z_l": z_l_all[i].tolist(),
-            "clean_pairs": {"z_w_along": along(z_w_all[p_ + i]), "z_l_along": along(z_l_all[p_ + i])},
+            "clean_pairs": {"z_w_along": along(z_w_all[p_ + i]), "z_l_along": along(z_l_all[p_ + i]),
+                            **{k: np.asarray(getattr(clean, k)[i])[np.asarray(clean.valid[i])].tolist()
+                               for k in ("episode_w", "start_w", "episode_l", "start_l")}},
         }
         r = out[name]
         progress(f"{name:>14}: reach {r['reach']['mean']:+.2f} ± {r['reach']['se']:.2f}, PLE lift {r['lift']['mean']:+.2f} ± {r['lift']['se']:.2f}; "
@@ -195,6 +197,19 @@ def steer_report(pre, episodes, people: dict, task: str, cfg: SteerConfig = Stee
     return {"config": {"people": names, "conditions": list(cfg.conditions), "top": cfg.top, "plans": cfg.plans, "chain": cfg.chain, "seed": cfg.seed, "u_values": list(cfg.u_values),
                        "sample": dataclasses.asdict(cfg.sample), "adapt": dataclasses.asdict(cfg.adapt)},
             "people": out}
+
+
+def clean_pair_labels(doc: dict) -> dict:
+    """The clean pairs of a steer report as labels {person: PreferenceLabels} (segment 1 the winner), for
+    `ple-jax compare --labels` to test closed loop what the inversion does with them."""
+    from ple_jax.data.labels import PreferenceLabels
+
+    out = {}
+    for name, r in doc["people"].items():
+        c = r["clean_pairs"]
+        out[name] = PreferenceLabels(*(np.asarray(c[k], np.int32) for k in ("episode_w", "start_w", "episode_l", "start_l")),
+                                     label=np.ones(len(c["episode_w"]), np.float32))
+    return out
 
 
 def plot_steer(doc: dict, path: str | Path, title: str) -> None:

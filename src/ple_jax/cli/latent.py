@@ -159,7 +159,8 @@ def run_latent(c: Latent) -> dict:
 @dataclasses.dataclass(frozen=True)
 class Steer:
     """How far z can steer the planner toward each simulated person (analysis/steer.py): plans under f(τ_full) of
-    the episodes the person rates highest / lowest, the person's inverted PLE and the unadapted planner."""
+    the episodes the person rates highest / lowest, the person's inverted PLE, a PLE inverted from clean pairs
+    (written as <out>/clean-pairs.json) and the unadapted planner."""
 
     checkpoint: Path
     dataset: Path
@@ -182,10 +183,10 @@ class Steer:
 def run_steer(c: Steer) -> dict:
     import numpy as np
 
-    from ple_jax.analysis.steer import SteerConfig, plot_steer, steer_report
+    from ple_jax.analysis.steer import SteerConfig, clean_pair_labels, plot_steer, steer_report
     from ple_jax.checkpoint import write_json_atomic
     from ple_jax.data.d4rl import load_d4rl
-    from ple_jax.data.labels import load_labels, validate_labels
+    from ple_jax.data.labels import load_labels, save_labels, validate_labels
     from ple_jax.data.scores import task_name
     from ple_jax.pretrain import load_pretrained
 
@@ -207,13 +208,14 @@ def run_steer(c: Steer) -> dict:
     out = Path(c.out)
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "steer.json", doc)
+    save_labels(out / "clean-pairs.json", clean_pair_labels(doc), h)
     plot_steer(doc, out / "steer.png", f"{Path(c.dataset).stem}, checkpoint step {pre.step}: {c.plans} paired plans per bar "
                f"(oracle: f(τ_full) of each person's top / bottom {c.top} episodes; dotted: those episodes' own utility)")
     print(f"{'person':<14} " + " ".join(f"{k:>14}" for k in cfg.conditions) + f" {'reach':>14} {'PLE lift':>14}")
     for name, r in doc["people"].items():
         cells = [r["conditions"][k] for k in cfg.conditions] + [r["reach"], r["lift"]]
         print(f"{name:<14} " + " ".join(f"{x['mean']:>+7.2f} ± {x['se']:.2f}" for x in cells))
-    print(f"-> {out}/steer.json, {out}/steer.png")
+    print(f"-> {out}/steer.json, {out}/steer.png, {out}/clean-pairs.json (the clean pairs as labels, for `ple-jax compare --labels`)")
     return doc
 
 
