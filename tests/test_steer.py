@@ -119,6 +119,13 @@ def test_steer_command_writes_report_and_plot(toy, capsys):
         assert lab.num_pairs == 12 and set(np.asarray(lab.label)) == {1.0}
         assert set(np.asarray(lab.episode_1)) <= set(r["top_episodes"]) and set(np.asarray(lab.episode_2)) <= set(r["bottom_episodes"])
     assert "PLE lift" in capsys.readouterr().out
+    # each person's best episode's z as a PLE file (z_w = z_l), for `ple-jax evaluate --ple --people-dataset`
+    from ple_jax.cli.core import load_ple
+
+    oracle = load_ple(out / "oracle-ple.json", d_e=4)
+    for name, (zw, zl) in oracle.items():
+        np.testing.assert_array_equal(zw, zl)
+        np.testing.assert_allclose(zw, doc["people"][name]["z_top_episode"], rtol=1e-6)
     assert main(argv[:-3] + ["--top", "3"]) == 2
     assert "multiple of top" in capsys.readouterr().err
     save_labels(d / "h4.json", {"eastbound": scripted_teacher(0, toy[4], 4, query_length=4)}, horizon=4)

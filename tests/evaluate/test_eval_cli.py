@@ -74,3 +74,30 @@ def test_bad_task_method_and_checkpoint_size(files, capsys, tmp_path):
     bad(capsys, base + ["--task", "pointmass", "--method", "ple"], r"--method ple needs --ple")
     bad(capsys, ["evaluate", "--checkpoint", str(tmp_path / "nowhere"), "--task", "hopper", "--out", str(out)], r"nowhere.*no checkpoint directory")
     assert not out.exists()
+
+
+def test_people_dataset_scores_each_person_with_their_own_utility(files, capsys, tmp_path):
+    """--people-dataset: users named as simulated people get their own utility of their executed episodes (eastbound
+    = +eastward, westbound = −eastward, standardised over the dataset's segments); other names are refused."""
+    from ple_jax.data.d4rl import save_d4rl
+    from ple_jax.data.toy import style_episodes
+
+    d = files
+    save_d4rl(tmp_path / "toy.hdf5", style_episodes(12, 30, 2, seed=0)[0])
+    rng = np.random.default_rng(1)
+    users = {n: {"z_w": rng.uniform(0, 1, 4).tolist(), "z_l": rng.uniform(0, 1, 4).tolist()} for n in ("eastbound", "westbound")}
+    (tmp_path / "people-ple.json").write_text(json.dumps({"format": "ple_jax.ple/1", "users": users}))
+    out = tmp_path / "people.json"
+    base = ["evaluate", "--checkpoint", str(d / "run"), "--task", "pointmass", "--episodes", "2", "--n-steps", "20",
+            "--replan-every", "2", "--sample.n-steps", "3", "--out", str(out), "--no-progress"]
+    assert main(base + ["--ple", str(tmp_path / "people-ple.json"), "--people-dataset", str(tmp_path / "toy.hdf5")]) == 0
+    doc = load_results(out)
+    assert doc["config"]["people_dataset"] == str(tmp_path / "toy.hdf5")
+    for person, sign in (("eastbound", 1.0), ("westbound", -1.0)):
+        crit = doc["users"][person]["criteria"]
+        assert crit["utility"]["n"] == 2
+        np.testing.assert_allclose(crit["utility"]["per_episode"], sign * np.asarray(crit["feature/eastward"]["per_episode"]), rtol=1e-5, atol=1e-6)
+    assert "own utility" in capsys.readouterr().out
+    bad(capsys, base + ["--ple", str(d / "ple.json"), "--people-dataset", str(tmp_path / "toy.hdf5")],
+        r"users \['alice', 'bob'\] are not simulated people of pointmass")
+    bad(capsys, base + ["--people-dataset", str(tmp_path / "toy.hdf5")], r"--people-dataset scores a PLE file's users: give --ple")

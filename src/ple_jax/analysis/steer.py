@@ -187,6 +187,7 @@ def steer_report(pre, episodes, people: dict, task: str, cfg: SteerConfig = Stee
                            "top_to_bottom": float(np.linalg.norm(zt - zb)), "z_w_along": along(z_w_all[i]), "z_l_along": along(z_l_all[i])},
             "z_w": z_w_all[i].tolist(),
             "z_l": z_l_all[i].tolist(),
+            "z_top_episode": z_all[top[0]].tolist(),  # f(τ_full) of the person's best-rated episode
             "clean_pairs": {"z_w_along": along(z_w_all[p_ + i]), "z_l_along": along(z_l_all[p_ + i]),
                             **{k: np.asarray(getattr(clean, k)[i])[np.asarray(clean.valid[i])].tolist()
                                for k in ("episode_w", "start_w", "episode_l", "start_l")}},
@@ -210,6 +211,13 @@ def clean_pair_labels(doc: dict) -> dict:
         out[name] = PreferenceLabels(*(np.asarray(c[k], np.int32) for k in ("episode_w", "start_w", "episode_l", "start_l")),
                                      label=np.ones(len(c["episode_w"]), np.float32))
     return out
+
+
+def oracle_ple(doc: dict) -> dict:
+    """A PLE file (`ple_jax.ple/1` users) whose z_w = z_l = f(τ_full) of each person's best-rated dataset episode:
+    `ple-jax evaluate --ple F --people-dataset D` executes the oracle condition closed loop."""
+    return {name: {"z_w": r["z_top_episode"], "z_l": r["z_top_episode"], "final_loss": None, "episode": r["top_episodes"][0]}
+            for name, r in doc["people"].items()}
 
 
 def plot_steer(doc: dict, path: str | Path, title: str) -> None:

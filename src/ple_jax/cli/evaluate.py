@@ -49,6 +49,9 @@ class Evaluate:
     """behaviour-policy snapshot directory (ple_jax.behavior): measure random and expert returns on the same episodes"""
     n_query: int | None = None
     """recorded in the results (for score-vs-N_query plots)"""
+    people_dataset: Path | None = None
+    """users are simulated people (label/people.py, by name): also score each user's episodes with that person's
+    own utility, its features standardised over this dataset's segments (as when they labelled)"""
     step: int | None = None
     """checkpoint step (default: latest)"""
     gif: Path | None = None
@@ -75,6 +78,7 @@ def _check_static(c: Evaluate) -> str:
     require(c.gif_episodes >= 1 and c.gif_every >= 0, "--gif-episodes must be >= 1 and --gif-every >= 0")
     require((c.reference_random is None) == (c.reference_expert is None), "give both --reference-random and --reference-expert, or neither")
     require(c.expert_policy is None or c.reference_random is None, "--expert-policy measures the reference: don't also give --reference-*")
+    require(c.people_dataset is None or method == "ple", "--people-dataset scores a PLE file's users: give --ple")
     c.sample.validate()
     return method
 
@@ -125,6 +129,18 @@ def run_evaluate(c: Evaluate) -> dict:
 
         expert_fn = snapshots.load_policy(c.expert_policy, "expert", deterministic=True)
 
+    criteria = None
+    if c.people_dataset is not None:
+        from ple_jax.data.d4rl import load_d4rl
+        from ple_jax.label.people import panel, people_criteria
+
+        require(Path(c.people_dataset).is_file(), f"{c.people_dataset}: dataset file not found")
+        known = [q.name for q in panel(task).people]
+        require(all(n in known for n in names), f"--people-dataset: users {[n for n in names if n not in known]} are not simulated "
+                f"people of {task}; known: {known}")
+        episodes = load_d4rl(c.people_dataset, horizon=horizon)[0].episodes
+        criteria = people_criteria(task, names, np.asarray(episodes.observations), np.asarray(episodes.lengths), horizon)
+
     pre = load_pretrained(c.checkpoint, c.step)
     planner, norm = pre.trainer.planner, pre.normalizer
     cfg = EvalConfig(episodes=c.episodes, seeds=tuple(range(c.first_seed, c.first_seed + c.seeds)), n_steps=c.n_steps,
@@ -139,7 +155,7 @@ def run_evaluate(c: Evaluate) -> dict:
     if expert_fn is not None:
         reference = measure_reference(env, policy_agent(expert_fn, name="expert"), cfg.replace(keep_episodes=0))
         print(f"measured reference: random {reference.random:.1f}, expert {reference.expert:.1f}")
-    run = run_evaluation(env, agent, states, cfg, n_users=len(names) if states is None else None)
+    run = run_evaluation(env, agent, states, cfg, n_users=len(names) if states is None else None, criteria=criteria)
     config = {
         "checkpoint": str(c.checkpoint),
         "checkpoint_step": pre.step,
@@ -150,10 +166,16 @@ def run_evaluate(c: Evaluate) -> dict:
         "replan_every": c.replan_every,
         "ple": None if c.ple is None else str(c.ple),
         "users": names,
+        "people_dataset": None if c.people_dataset is None else str(c.people_dataset),
     }
     doc = results_from_run(run, names, task, method, reference, cfg, config=config, n_query=c.n_query)
     write_results(c.out, doc)
     print(format_summary(doc))
+    if criteria is not None:
+        for name, cell in doc["users"].items():
+            u = cell["criteria"]["utility"]
+            print(f"{name:<16} own utility " + ("n/a (no full segment)" if u["mean"] is None else
+                  f"{u['mean']:.2f}" + ("" if u["se"] is None else f" ± {u['se']:.2f}")) + f" over {u['n']} episodes")
     print(f"results -> {c.out}  ({run.wall_s:.1f} s, compile {run.compile_s:.1f} s, {run.env_steps / max(run.wall_s - run.compile_s, 1e-9):,.0f} env steps/s)")
     if c.gif is not None:
         from ple_jax.evaluate.render import render_episode, save_brax_html

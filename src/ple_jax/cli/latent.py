@@ -160,7 +160,8 @@ def run_latent(c: Latent) -> dict:
 class Steer:
     """How far z can steer the planner toward each simulated person (analysis/steer.py): plans under f(τ_full) of
     the episodes the person rates highest / lowest, the person's inverted PLE, a PLE inverted from clean pairs
-    (written as <out>/clean-pairs.json) and the unadapted planner."""
+    (written as <out>/clean-pairs.json) and the unadapted planner; <out>/oracle-ple.json holds each person's best
+    episode's z as a PLE file."""
 
     checkpoint: Path
     dataset: Path
@@ -183,7 +184,8 @@ class Steer:
 def run_steer(c: Steer) -> dict:
     import numpy as np
 
-    from ple_jax.analysis.steer import SteerConfig, clean_pair_labels, plot_steer, steer_report
+    from ple_jax.analysis.steer import SteerConfig, clean_pair_labels, oracle_ple, plot_steer, steer_report
+    from ple_jax.cli.core import PLE_FORMAT
     from ple_jax.checkpoint import write_json_atomic
     from ple_jax.data.d4rl import load_d4rl
     from ple_jax.data.labels import load_labels, save_labels, validate_labels
@@ -209,13 +211,16 @@ def run_steer(c: Steer) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "steer.json", doc)
     save_labels(out / "clean-pairs.json", clean_pair_labels(doc), h)
+    write_json_atomic(out / "oracle-ple.json", {"format": PLE_FORMAT, "checkpoint": str(c.checkpoint), "checkpoint_step": pre.step,
+                                                "source": "ple-jax steer: f(τ_full) of each person's best-rated episode", "users": oracle_ple(doc)})
     plot_steer(doc, out / "steer.png", f"{Path(c.dataset).stem}, checkpoint step {pre.step}: {c.plans} paired plans per bar "
                f"(oracle: f(τ_full) of each person's top / bottom {c.top} episodes; dotted: those episodes' own utility)")
     print(f"{'person':<14} " + " ".join(f"{k:>14}" for k in cfg.conditions) + f" {'reach':>14} {'PLE lift':>14}")
     for name, r in doc["people"].items():
         cells = [r["conditions"][k] for k in cfg.conditions] + [r["reach"], r["lift"]]
         print(f"{name:<14} " + " ".join(f"{x['mean']:>+7.2f} ± {x['se']:.2f}" for x in cells))
-    print(f"-> {out}/steer.json, {out}/steer.png, {out}/clean-pairs.json (the clean pairs as labels, for `ple-jax compare --labels`)")
+    print(f"-> {out}/steer.json, {out}/steer.png, {out}/clean-pairs.json (the clean pairs as labels, for `ple-jax compare --labels`), "
+          f"{out}/oracle-ple.json (each person's best episode's z, for `ple-jax evaluate --ple --people-dataset`)")
     return doc
 
 
