@@ -94,6 +94,8 @@ def test_report_pairs_its_conditions_and_ranks_each_persons_episodes(toy):
     assert east["conditions"]["diffuser"] != west["conditions"]["diffuser"]  # scored by different utilities
     with pytest.raises(PleInputError, match="multiple of top"):
         steer_report(pre, episodes, labels, "pointmass", SteerConfig(top=3, plans=8))
+    with pytest.raises(PleInputError, match="unknown simulated person 'alice'"):
+        steer_report(pre, episodes, {"alice": labels["eastbound"]}, "pointmass", cfg)
     with pytest.raises(PleInputError, match="no simulated people for task"):
         steer_report(pre, episodes, labels, "nosuchtask", cfg)
 

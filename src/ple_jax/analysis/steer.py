@@ -121,6 +121,8 @@ def steer_report(pre, episodes, people: dict, task: str, cfg: SteerConfig = Stee
     names = list(people)
     require(bool(names), "steer_report: no people given")
     pan = panel(task)
+    for name in names:  # unknown names fail here, before any work
+        pan.person(name)
     obs, lengths = np.asarray(episodes.observations), np.asarray(episodes.lengths)
     require(int((lengths >= h).sum()) >= 2 * cfg.top, f"steer_report: need {2 * cfg.top} episodes of at least {h} steps, have {int((lengths >= h).sum())}")
     scaled = standardiser(pan.features, obs, lengths, h)

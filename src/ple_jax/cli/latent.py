@@ -7,6 +7,13 @@ features f reads and to f at initialisation).
         --out results/latent-hopper-mr
 
 Writes <out>/latent.json (report, per-episode returns, scores, z and t-SNE coordinates) and <out>/latent.png.
+
+`ple-jax steer`: how far z moves the planner's plans toward each simulated person (analysis/steer.py), open loop:
+
+    ple-jax steer --checkpoint runs/walker/pretrain --dataset runs/walker/walker2d-qd.hdf5 --labels people.json \
+        --out results/steer --u-values 0.5 2
+
+Writes <out>/steer.json, <out>/steer.png, <out>/clean-pairs.json (labels) and <out>/oracle-ple.json (a PLE file).
 """
 
 from __future__ import annotations
