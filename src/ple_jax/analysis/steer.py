@@ -37,7 +37,6 @@ import numpy as np
 
 from ple_jax.config import AdaptConfig, SampleConfig
 from ple_jax.errors import require
-from ple_jax.types import Array
 
 CONDITIONS = ("oracle-bottom", "diffuser", "ple", "ple-clean-pairs", "oracle-top")
 

@@ -80,26 +80,33 @@ def make_chain_sampler(pre, cfg: SampleConfig, chain: int):
     from ple_jax.diffusion import ple_guided_eps, sample
 
     planner, schedule, norm = pre.trainer.planner, pre.trainer.schedule, pre.normalizer
-    mcfg = pre.trainer.model_cfg
-    s, d, h = mcfg.obs_dim, mcfg.transition_dim, mcfg.horizon
+    s, h = pre.trainer.model_cfg.obs_dim, pre.trainer.model_cfg.horizon
 
     @jax.jit
     def once(params, z_w, z_l, u, v, x, key):
         return sample(ple_guided_eps(planner, params, z_w, z_l, u, v), schedule, cfg, key, x, h, s, clip=norm.bounded)
 
     def generate(z_w, z_l, u, v, starts, key) -> np.ndarray:
-        x = norm.slice(0, s).normalize(jnp.asarray(starts, jnp.float32))
-        if d > s:
-            x = jnp.concatenate([x, jnp.zeros((x.shape[0], d - s))], -1)
         args = [jnp.asarray(a, jnp.float32) for a in (z_w, z_l, u, v)]
-        pieces = []
-        for i in range(chain):
-            p = once(pre.params, *args, x, jax.random.fold_in(key, i))
-            pieces.append(p if i == chain - 1 else p[:, :-1])
-            x = p[:, -1]
-        return np.asarray(norm.slice(0, s).unnormalize(jnp.concatenate(pieces, axis=1)[..., :s]))
+        return chain_plans(pre, lambda x, k: once(pre.params, *args, x, k), starts, key, chain)
 
     return generate
+
+
+def chain_plans(pre, plan_fn, starts, key, chain: int) -> np.ndarray:
+    """plan_fn(x_cond [N, D] normalised, key) -> plans [N, H, D], chained `chain` times from raw states starts [N, S]
+    (each plan starts at the previous one's last state; key folded with the link's index) -> observations [N, T, S] raw."""
+    mcfg, norm = pre.trainer.model_cfg, pre.normalizer
+    s, d = mcfg.obs_dim, mcfg.transition_dim
+    x = norm.slice(0, s).normalize(jnp.asarray(starts, jnp.float32))
+    if d > s:
+        x = jnp.concatenate([x, jnp.zeros((x.shape[0], d - s))], -1)
+    pieces = []
+    for i in range(chain):
+        p = plan_fn(x, jax.random.fold_in(key, i))
+        pieces.append(p if i == chain - 1 else p[:, :-1])
+        x = p[:, -1]
+    return np.asarray(norm.slice(0, s).unnormalize(jnp.concatenate(pieces, axis=1)[..., :s]))
 
 
 def random_dataset_states(rng: np.random.Generator, lengths: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -291,18 +298,8 @@ class LabelBackend:
                 builder(params, st), self.pre.trainer.schedule, self.cfg.sample, k, x, self.horizon, self.mcfg.obs_dim,
                 clip=self.pre.normalizer.bounded))
         gen = self._baseline_gen[name]
-        s, d, n = self.mcfg.obs_dim, self.mcfg.transition_dim, self.rows
-        norm = self.pre.normalizer
-        x = norm.slice(0, s).normalize(jnp.asarray(np.repeat(start[None], n, 0), jnp.float32))
-        if d > s:
-            x = jnp.concatenate([x, jnp.zeros((n, d - s))], -1)
-        pieces = []
         with self._lock:
-            for i in range(self.cfg.chain):
-                p = gen(self.pre.params, state_u, x, jax.random.fold_in(key, i))
-                pieces.append(p if i == self.cfg.chain - 1 else p[:, :-1])
-                x = p[:, -1]
-            return np.asarray(norm.slice(0, s).unnormalize(jnp.concatenate(pieces, axis=1)[0, :, :s]))
+            return chain_plans(self.pre, lambda x, k: gen(self.pre.params, state_u, x, k), np.repeat(start[None], self.rows, 0), key, self.cfg.chain)[0]
 
     def warmup(self) -> float:
         """Compile adaptation and generation now (seconds taken), so the first click is fast."""
