@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ple_jax.cli.compare import paired_difference
+from ple_jax.evaluate.results import mean_se as results_mean_se
 
 
 def per_episode(run: Path, method: str) -> tuple[dict, dict, list]:
@@ -25,8 +26,8 @@ def per_episode(run: Path, method: str) -> tuple[dict, dict, list]:
 
 
 def mean_se(xs: list) -> dict:
-    v = np.asarray([x for x in xs if x is not None], np.float64)
-    return {"mean": float(v.mean()), "se": float(v.std(ddof=1) / np.sqrt(v.size))} if v.size > 1 else {"mean": None}
+    """Mean ± s.e. of one method's episodes (None: no full segment), as evaluate.results.mean_se computes it."""
+    return dict(zip(("mean", "se"), results_mean_se([np.nan if x is None else x for x in xs])[:2]))
 
 
 def main() -> None:

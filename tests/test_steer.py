@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from ple_jax.analysis.steer import CONDITIONS, SteerConfig, episode_utilities, oracle_pairs, steer_report
+from ple_jax.analysis.steer import CONDITIONS, SteerConfig, episode_utilities, draw_clean_pairs, steer_report
 from ple_jax.cli import main
 from ple_jax.data.labels import save_labels
 from ple_jax.data.teacher import scripted_teacher
@@ -29,7 +29,7 @@ def test_episode_utility_is_the_mean_over_whole_segments():
 
 def test_clean_pairs_take_winners_from_top_and_losers_from_bottom():
     lengths = np.array([20, 30, 12, 40, 25, 18])
-    pairs = oracle_pairs(np.random.default_rng(0), [np.array([0, 1]), np.array([5])], [np.array([3]), np.array([2, 4])],
+    pairs = draw_clean_pairs(np.random.default_rng(0), [np.array([0, 1]), np.array([5])], [np.array([3]), np.array([2, 4])],
                          lengths, 8, counts=[7, 3], n=9)
     assert pairs.episode_w.shape == (2, 9)
     np.testing.assert_array_equal(np.asarray(pairs.valid).sum(-1), [7, 3])

@@ -82,7 +82,7 @@ def episode_utilities(utility_fn, observations: np.ndarray, lengths: np.ndarray,
     return np.where(n > 0, np.where(valid, util, 0.0).sum(-1) / np.maximum(n, 1), np.nan)
 
 
-def oracle_pairs(rng: np.random.Generator, tops: list, bottoms: list, lengths: np.ndarray, horizon: int, counts, n: int) -> "WinnerLoser":
+def draw_clean_pairs(rng: np.random.Generator, tops: list, bottoms: list, lengths: np.ndarray, horizon: int, counts, n: int) -> "WinnerLoser":
     """Clean pairs per person p: counts[p] ≤ n pairs of a uniformly drawn segment of one of tops[p]'s episodes
     (winner) over one of bottoms[p]'s (loser), padded to n -> WinnerLoser [P, n]."""
     from ple_jax.data.labels import WinnerLoser
@@ -99,8 +99,9 @@ def oracle_pairs(rng: np.random.Generator, tops: list, bottoms: list, lengths: n
 
 
 def _mean_se(x: np.ndarray) -> dict:
-    x = np.asarray(x, np.float64)
-    return {"mean": float(x.mean()), "se": float(x.std(ddof=1) / np.sqrt(x.size))}
+    from ple_jax.evaluate.results import mean_se
+
+    return dict(zip(("mean", "se"), mean_se(x)[:2]))
 
 
 def steer_report(pre, episodes, people: dict, task: str, cfg: SteerConfig = SteerConfig(), progress=print) -> dict:
@@ -139,7 +140,7 @@ def steer_report(pre, episodes, people: dict, task: str, cfg: SteerConfig = Stee
 
     # rows 0..P-1: the people's labels; rows P..2P-1: as many clean pairs (a top episode's segment over a bottom one's)
     labelled = to_winner_loser([people[nm] for nm in names])
-    clean = oracle_pairs(np.random.default_rng([cfg.seed, 7]), tops, bottoms, lengths, h, np.asarray(labelled.valid).sum(-1),
+    clean = draw_clean_pairs(np.random.default_rng([cfg.seed, 7]), tops, bottoms, lengths, h, np.asarray(labelled.valid).sum(-1),
                          labelled.valid.shape[1])
     both = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([jnp.asarray(a), jnp.asarray(b)]), labelled, clean)
     progress(f"inverting {len(names)} people's PLEs and their clean-pair PLEs ({cfg.adapt.n_steps} steps)")
