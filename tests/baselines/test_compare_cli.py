@@ -104,3 +104,28 @@ def test_compare_runs_end_to_end_scores_people_closed_loop_and_short_runs_fit_on
         for name in rows:
             (step, mean, _), = table[person][name]
             assert step == doc["checkpoint_step"] and mean == rows[name]["people_utility"][person]["mean"]
+    # the inverted PLEs are kept as a PLE file: executing it with `evaluate` on the same seed reproduces PLE's episodes
+    from ple_jax.cli.core import load_ple
+
+    ples = load_ple(out / "adapted-ple.json", 4)
+    saved = json.loads((out / "adapted-ple.json").read_text())
+    assert list(ples) == ["eastbound", "westbound"] and saved["seed"] == 0 and saved["adapt"]["n_steps"] == 7
+    assert all(np.isfinite(u["final_loss"]) for u in saved["users"].values())
+    again = tmp_path / "again.json"
+    assert main(["evaluate", "--checkpoint", str(run), "--task", "pointmass", "--ple", str(out / "adapted-ple.json"), "--episodes", "2",
+                 "--n-steps", "16", "--replan-every", "1", "--sample.n-steps", "2", "--people-dataset", str(data), "--out", str(again),
+                 "--no-progress"]) == 0
+    redone = json.loads(again.read_text())
+    for person in ("eastbound", "westbound"):
+        np.testing.assert_allclose(np.ravel(redone["users"][person]["criteria"]["utility"]["per_episode"]),
+                                   rows["ple"]["people_utility"][person]["per_episode"], rtol=1e-5, atol=1e-6)
+    # --adapt-seed draws another inversion (z initialisation, minibatches) and keeps the evaluation seed
+    other = tmp_path / "cmp-adapt-seed"
+    argv2 = [str(other) if a == str(out) else a for a in argv]
+    i = argv2.index("--methods")
+    argv2[i + 1:i + 3] = ["ple"]
+    assert main(argv2 + ["--adapt-seed", "1"]) == 0
+    resaved = json.loads((other / "adapted-ple.json").read_text())
+    assert resaved["seed"] == 1 and json.loads((other / "compare.json").read_text())["eval"]["seeds"] == [0]
+    for person in ("eastbound", "westbound"):
+        assert not np.allclose(resaved["users"][person]["z_w"], saved["users"][person]["z_w"])

@@ -9,7 +9,9 @@ Per method: adapt all users (baselines.METHODS, one compiled program per method)
 (evaluate.run_evaluation, all users × seeds × episodes in one program), and report normalized score,
 adaptation wall time (total, first chunk incl. compilation, steady seconds per update), trainable
 parameters per user, bytes kept per user and an estimate of the training-state bytes per user.
-Writes <out>/compare.json, <out>/compare.md and <out>/results/<method>.json (evaluate's results format).
+Writes <out>/compare.json, <out>/compare.md and <out>/results/<method>.json (evaluate's results format); with
+ple among the methods also <out>/adapted-ple.json, the inverted z_w, z_l per user (a PLE file: `ple-jax evaluate
+--ple`, `sample`, `label` take it). --adapt-seed draws the adaptation apart from the evaluation episodes (--seed).
 """
 
 from __future__ import annotations
@@ -78,6 +80,9 @@ class Compare:
     """users of --labels are simulated people (label/people.py, by name): also score each user's executed
     episodes with that person's own utility (closed loop; the 'people_utility' of each row)"""
     seed: int = 0
+    """evaluation seed (start states and sampling noise); also the adaptation seed unless --adapt-seed"""
+    adapt_seed: int | None = None
+    """seed of every method's adaptation (PLE's z initialisation, minibatches); default --seed"""
     progress: bool = True
 
 
@@ -208,7 +213,7 @@ def run_compare(c: Compare) -> dict:
     configs = method_configs(c)
     out = Path(c.out)
     (out / "results").mkdir(parents=True, exist_ok=True)
-    key = jax.random.PRNGKey(c.seed)
+    key = jax.random.PRNGKey(c.seed if c.adapt_seed is None else c.adapt_seed)
     rows = []
     for name in c.methods:
         print(f"== {name}: adapting {len(names)} users", flush=True)
@@ -222,6 +227,8 @@ def run_compare(c: Compare) -> dict:
         doc = results_from_run(run, names, task, name, reference, eval_cfg, config={"checkpoint": str(c.checkpoint), "labels": label_source,
                                "method": _jsonable(configs[name])}, n_query=c.n_query or None)
         write_results(out / "results" / f"{name}.json", doc)
+        if name == "ple":
+            write_adapted_ple(out / "adapted-ple.json", state, names, c, pre.step)
         n_updates = c.iql_steps if name == "pt_iql" else (0 if name == "diffuser" else c.n_adapt)
         chunk_s = np.asarray(state.metrics["time/chunk_s"])[0]
         row = {
@@ -277,6 +284,22 @@ def run_compare(c: Compare) -> dict:
     print(md)
     print(f"-> {out}/compare.json, {out}/compare.md, {out}/results/" + (f", {out}/people.png" if criteria is not None else ""))
     return doc
+
+
+def write_adapted_ple(path: Path, state, names: list, c: Compare, step: int) -> None:
+    """The PLE method's inverted z_w, z_l [U, d_e] as a PLE file (the format `ple-jax adapt` writes)."""
+    import numpy as np
+
+    from ple_jax.checkpoint import write_json_atomic
+    from ple_jax.cli.core import PLE_FORMAT
+
+    z_w, z_l = np.asarray(state.z_w), np.asarray(state.z_l)
+    last = np.asarray(state.metrics["adapt/loss"])[:, -1]  # [U]: the last chunk's mean inversion loss
+    write_json_atomic(path, {
+        "format": PLE_FORMAT, "checkpoint": str(c.checkpoint), "checkpoint_step": step, "labels": str(c.labels),
+        "adapt": to_dict(fit_chunk(c.adapt, c.n_adapt)), "seed": c.seed if c.adapt_seed is None else c.adapt_seed,
+        "users": {n: {"z_w": z_w[i].tolist(), "z_l": z_l[i].tolist(), "final_loss": float(last[i])} for i, n in enumerate(names)},
+    })
 
 
 def _finite_or_none(x) -> list:
