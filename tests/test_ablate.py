@@ -35,3 +35,38 @@ def test_ablate_rows_tables_and_loss_falling_with_n_adapt(scored_toy, tmp_path, 
     assert "--priors must be distinct names" in capsys.readouterr().err
     assert main(base + ["--u", "-1"]) == 2
     assert "--u must be non-empty and >= 0" in capsys.readouterr().err
+
+
+def test_ablate_people_scores_every_row_with_the_persons_own_utility(scored_toy, tmp_path, capsys):
+    """--people: the label file's one user is a simulated person and every row is scored with their own utility of
+    its executed episodes (eastbound: + standardised eastward motion); the per-row table is sorted by inversion loss."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from ple_jax.data.labels import PreferenceLabels, save_labels
+
+    data, run, _ = scored_toy
+    rng = np.random.default_rng(0)
+    e1, e2 = rng.integers(0, 40, 10), rng.integers(0, 40, 10)
+    s1, s2 = rng.integers(0, 20 - 8 + 1, 10), rng.integers(0, 20 - 8 + 1, 10)
+    labels = PreferenceLabels(*(jnp.asarray(x) for x in (e1, s1, e2, s2)), label=jnp.asarray(rng.integers(0, 2, 10).astype(np.float32)))
+    save_labels(tmp_path / "people.json", {"eastbound": labels}, 8)
+    out = tmp_path / "abl"
+    base = ["ablate", "--checkpoint", str(run), "--dataset", str(data), "--task", "pointmass", "--out", str(out), "--no-progress"]
+    argv = base + ["--labels", str(tmp_path / "people.json"), "--people", "--priors", "uniform", "fixed", "--seeds", "2", "--u", "0.02",
+                   "--n-adapt", "7", "--episodes", "2", "--n-steps", "16", "--adapt.batch-size", "4", "--sample.n-steps", "2"]
+    assert main(argv) == 0
+    doc = json.loads((out / "ablate.json").read_text())
+    assert doc["person"] == "eastbound" and len(doc["rows"]) == 4
+    for r in doc["rows"]:
+        assert r["utility"]["episodes"] == 2
+        np.testing.assert_allclose(r["utility"]["per_episode"], r["features"]["eastward"], rtol=1e-5, atol=1e-6)
+        assert r["utility"]["mean"] == np.mean(r["utility"]["per_episode"])
+    md = (out / "ablate.md").read_text()
+    assert "eastbound's own utility" in md
+    listed = [l for l in md.splitlines() if l.startswith("| uniform | ") or l.startswith("| fixed | ")][2:]  # after the prior table
+    losses = [float(l.split(" | ")[4]) for l in listed]
+    assert len(listed) == 4 and losses == sorted(losses)
+    capsys.readouterr()
+    assert main(base + ["--teacher-queries", "12", "--people"]) == 2
+    assert "--people needs --labels" in capsys.readouterr().err

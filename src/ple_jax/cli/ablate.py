@@ -9,7 +9,9 @@ Rows are (prior, seed, n_adapt, u). The main grid is priors × seeds at --n-adap
 --n-adapt-sweep adds (default prior, every seed, each N, the default u) rows. Every row is evaluated with the
 same environment starts and the same sampling noise (the rollout's user id is 0 for all rows), so rows differ
 only by their hyper-parameters (paired comparison). The d_e ablation needs one pretraining per d_e: run this
-command on each checkpoint.
+command on each checkpoint. --people scores every row with the label file's user as a simulated person (their own
+utility of the executed episodes, as `compare --people`) instead of the return: how much one person's result
+depends on the inversion's prior and seed, and whether the inversion loss tells the better rows apart.
 
 Writes <out>/ablate.json (every row's episodes and summary), <out>/ablate.md (tables: mean ± s.e. over seeds)
 and <out>/ablate.png (score vs u per prior; score vs N_adapt).
@@ -64,6 +66,8 @@ class Ablate:
     reference_random: float | None = None
     reference_expert: float | None = None
     step: int | None = None
+    people: bool = False
+    """the user of --labels is a simulated person (label/people.py, by name): score rows by their own utility"""
     seed: int = 0
     progress: bool = True
 
@@ -73,6 +77,7 @@ def _check_static(c: Ablate) -> None:
 
     canonical_task(c.task)
     require((c.labels is None) != (c.teacher_queries == 0), "give exactly one of --labels FILE or --teacher-queries N")
+    require(not c.people or c.labels is not None, "--people needs --labels from simulated people (e.g. `ple-jax label-export` of a label-simulate run)")
     unknown = [p for p in c.priors if p not in PRIORS]
     require(not unknown and len(c.priors) > 0 and len(set(c.priors)) == len(c.priors), f"--priors must be distinct names of {PRIORS}, got {list(c.priors)}")
     require(c.seeds >= 1 and c.n_adapt >= 1 and all(n >= 1 for n in c.n_adapt_sweep), "--seeds, --n-adapt and --n-adapt-sweep values must be >= 1")
@@ -122,7 +127,7 @@ def run_ablate(c: Ablate) -> dict:
 
     from ple_jax.baselines.base import make_data
     from ple_jax.checkpoint import write_json_atomic
-    from ple_jax.cli.compare import labels_for, preflight
+    from ple_jax.cli.compare import _finite_or_none, _nan_mean_se, labels_for, preflight
     from ple_jax.data.labels import to_winner_loser
     from ple_jax.evaluate.agents import diffusion_agent, ple_eps_builder, ple_states
     from ple_jax.evaluate.results import user_summary
@@ -153,9 +158,17 @@ def run_ablate(c: Ablate) -> dict:
     agent = diffusion_agent(planner, pre.params, pre.trainer.schedule, c.sample, pre.normalizer, ple_eps_builder(planner), c.replan_every, name="ple")
     cfg = EvalConfig(episodes=c.episodes, seeds=(c.eval_seed,), n_steps=c.n_steps, chunk_episodes=c.chunk_episodes, progress=c.progress)
     print(f"== evaluating {len(rows)} rows × {c.episodes} episodes in one rollout", flush=True)
-    run = run_evaluation(env, agent, states, cfg, user_ids=np.zeros(len(rows), np.int32))  # same noise for every row
+    criteria = None
+    if c.people:  # every row is the same person
+        from ple_jax.label.people import people_criteria
+
+        criteria = people_criteria(task, list(labels) * len(rows), np.asarray(d4rl.episodes.observations), np.asarray(d4rl.episodes.lengths), horizon)
+    run = run_evaluation(env, agent, states, cfg, criteria=criteria, user_ids=np.zeros(len(rows), np.int32))  # same noise for every row
     for i, r in enumerate(rows):
         r.update(user_summary(run.returns[i], run.lengths[i], run.nan_actions[i], reference, {}))
+        if criteria is not None:
+            r["utility"] = {**_nan_mean_se(run.criteria["utility"][i]), "per_episode": _finite_or_none(run.criteria["utility"][i])}
+            r["features"] = {k.removeprefix("feature/"): _finite_or_none(v[i]) for k, v in run.criteria.items() if k.startswith("feature/")}
     doc = {
         "format": FORMAT,
         "task": task,
@@ -163,6 +176,7 @@ def run_ablate(c: Ablate) -> dict:
         "checkpoint_step": pre.step,
         "dataset": str(c.dataset),
         "labels": source,
+        "person": next(iter(labels)) if c.people else None,
         "n_query": int(np.asarray(pairs.valid).sum()),
         "reference": None if reference is None else {"random": reference.random, "expert": reference.expert, "source": reference.source},
         "adapt_wall_s": adapt_s,
@@ -191,11 +205,20 @@ def _jsonable(c) -> dict:
 
 
 def _score(r: dict) -> float:
+    """A row's mean: the person's own utility (--people), else the normalized score, else the return."""
+    if "utility" in r:  # NaN: no fully alive segment in any episode
+        return float("nan") if r["utility"]["mean"] is None else r["utility"]["mean"]
     return r["normalized_mean"] if r.get("normalized_mean") is not None else r["return_mean"]
 
 
+def _what(doc: dict) -> str:
+    if doc.get("person"):
+        return f"{doc['person']}'s own utility"
+    return "normalized score" if doc["reference"] is not None else "return"
+
+
 def group_over_seeds(rows: list[dict], keys: tuple[str, ...]) -> list[dict]:
-    """Mean ± s.e. over adaptation seeds of each row's mean score, per distinct value of `keys`."""
+    """Mean ± s.e. over adaptation seeds of each row's mean score, per distinct value of `keys` (NaN scores left out)."""
     import numpy as np
 
     groups: dict[tuple, list[float]] = {}
@@ -204,18 +227,20 @@ def group_over_seeds(rows: list[dict], keys: tuple[str, ...]) -> list[dict]:
     out = []
     for k, v in groups.items():
         v = np.asarray(v)
+        v = v[np.isfinite(v)] if np.isfinite(v).any() else v
         out.append({**dict(zip(keys, k)), "mean": float(v.mean()), "se": float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else 0.0, "seeds": int(v.size)})
     return out
 
 
 def format_markdown(doc: dict) -> str:
-    what = "normalized score" if doc["reference"] is not None else "return"
+    what = _what(doc)
     c = doc["config"]
     main = [r for r in doc["rows"] if r["n_adapt"] == c["n_adapt"]]
     g = group_over_seeds(main, ("prior", "u"))
     us = sorted({r["u"] for r in g})
     priors = list(dict.fromkeys(r["prior"] for r in g))
-    cell = {(r["prior"], r["u"]): f"{r['mean']:.1f} ± {r['se']:.1f}" for r in g}
+    f = ".2f" if doc.get("person") else ".1f"  # utilities are standardised (order 1), scores and returns are not
+    cell = {(r["prior"], r["u"]): f"{r['mean']:{f}} ± {r['se']:{f}}" for r in g}
     lines = [f"**{doc['task']}**, N_query {doc['n_query']}, N_adapt {c['n_adapt']}, {c['seeds']} adaptation seed(s), "
              f"{c['episodes']} episodes per row; {what} (mean ± s.e. over seeds) by prior (rows) and u (columns).", "",
              "| prior | " + " | ".join(f"u = {u:g}" for u in us) + " | inversion loss (paired) |", "|---|" + "---|" * (len(us) + 1)]
@@ -228,7 +253,14 @@ def format_markdown(doc: dict) -> str:
         for r in sweep:
             loss.setdefault(r["n_adapt"], []).append(r["paired_loss"])
         for r in sorted(group_over_seeds(sweep, ("n_adapt",)), key=lambda r: r["n_adapt"]):
-            lines.append(f"| {r['n_adapt']} | {r['mean']:.1f} ± {r['se']:.1f} | {sum(loss[r['n_adapt']]) / len(loss[r['n_adapt']]):.5f} |")
+            lines.append(f"| {r['n_adapt']} | {r['mean']:{f}} ± {r['se']:{f}} | {sum(loss[r['n_adapt']]) / len(loss[r['n_adapt']]):.5f} |")
+    if doc.get("person"):  # one line per adapted pair, lowest inversion loss first: does the loss find the better rows?
+        lines += ["", f"Every row, by inversion loss ({what}, mean ± s.e. over its episodes):", "",
+                  "| prior | seed | N_adapt | u | inversion loss (paired) | utility |", "|---|---|---|---|---|---|"]
+        for r in sorted(doc["rows"], key=lambda r: (r["paired_loss"], r["u"])):
+            m, se = r["utility"]["mean"], r["utility"]["se"]
+            shown = "—" if m is None else f"{m:.2f} ± {0.0 if se is None else se:.2f}"
+            lines.append(f"| {r['prior']} | {r['seed']} | {r['n_adapt']} | {r['u']:g} | {r['paired_loss']:.5f} | {shown} |")
     return "\n".join(lines) + "\n"
 
 
@@ -239,7 +271,7 @@ def plot_ablate(doc: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     c = doc["config"]
-    what = "normalized score" if doc["reference"] is not None else "return"
+    what = _what(doc)
     main = group_over_seeds([r for r in doc["rows"] if r["n_adapt"] == c["n_adapt"]], ("prior", "u"))
     sweep = group_over_seeds([r for r in doc["rows"] if r["u"] == c["sample"]["u"] and r["prior"] == c["adapt"]["prior"]], ("n_adapt",))
     fig, axes = plt.subplots(1, 2 if len(sweep) > 1 else 1, figsize=(9 if len(sweep) > 1 else 5, 3.6), squeeze=False)
