@@ -1,6 +1,9 @@
 """One panel per simulated person: the executed utility of PLE inverted from each adaptation seed (`qd_walker.sh
 seeds`, one `ple-jax ablate --people` run per person), against its inversion loss, at every u; the unadapted
-planner and reward-model guidance of a `compare --people` run on the same evaluation seed as horizontal bands.
+planner and reward-model guidance of a `compare --people` run on the same evaluation seed as horizontal bands
+(same start states, other sampling noise: not paired with the rows). Prints, per person and u, the spread over seeds
+(between-seed s.d. of the rows' means next to their own mean s.e.), the lowest-loss row's utility and the rank
+correlation of inversion loss with utility (negative: lower loss, higher utility).
 
     python experiments/people_seeds_plot.py runs/qd-walker/people/seeds --baselines runs/qd-walker/people/closed-loop-v1-seed2 \
         --out seeds.png
@@ -11,6 +14,8 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+
+from ple_jax.cli.ablate import seed_summary
 
 
 def main() -> None:
@@ -28,6 +33,12 @@ def main() -> None:
     docs = [json.loads(p.read_text()) for p in sorted(a.seeds_dir.glob("*/ablate.json"))]
     if not docs:
         raise SystemExit(f"{a.seeds_dir}: no <person>/ablate.json")
+    print("| person | u | mean over seeds | between-seed s.d. | mean row s.e. | min / max | lowest-loss row | loss spread | Spearman(loss, utility) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for doc in docs:
+        for r in seed_summary(doc):
+            print(f"| {r['person']} | {r['u']:g} | {r['mean']:+.2f} | {r['between_sd']:.2f} | {r['within_se']:.2f} | {r['min']:+.2f} / {r['max']:+.2f} "
+                  f"| {r['lowest_loss']:+.2f} | {100 * r['loss_spread']:.3f} % | {r['spearman']:+.2f} |")
     base = {}
     if a.baselines is not None:
         for r in json.loads((a.baselines / "compare.json").read_text())["rows"]:

@@ -70,3 +70,26 @@ def test_ablate_people_scores_every_row_with_the_persons_own_utility(scored_toy,
     capsys.readouterr()
     assert main(base + ["--teacher-queries", "12", "--people"]) == 2
     assert "--people needs --labels" in capsys.readouterr().err
+
+
+def test_seed_summary_spread_over_seeds_and_rank_of_loss_against_utility():
+    """Three seeds at one u: the mean, between-seed s.d. and mean row s.e. of their utilities, the lowest-loss row's
+    utility, the relative loss spread and Spearman's rank correlation (loss rising as utility falls: −1)."""
+    import numpy as np
+    import pytest
+
+    from ple_jax.cli.ablate import seed_summary
+    from ple_jax.errors import PleInputError
+
+    rows = [{"u": 0.02, "seed": s, "paired_loss": l, "utility": {"mean": m, "se": se}}
+            for s, l, m, se in ((0, 0.250, 1.0, 0.1), (1, 0.252, 0.5, 0.2), (2, 0.251, 0.8, 0.3))]
+    (got,) = seed_summary({"person": "upright", "rows": rows + [{"u": 2.0, "seed": 0, "paired_loss": 0.3, "utility": {"mean": None, "se": None}},
+                                                               {"u": 2.0, "seed": 1, "paired_loss": 0.3, "utility": {"mean": 1.0, "se": 0.1}},
+                                                               {"u": 2.0, "seed": 2, "paired_loss": 0.2, "utility": {"mean": 2.0, "se": 0.1}}]})[:1]
+    assert got["person"] == "upright" and got["u"] == 0.02 and got["seeds"] == 3
+    assert got["mean"] == pytest.approx(np.mean([1.0, 0.5, 0.8])) and got["between_sd"] == pytest.approx(np.std([1.0, 0.5, 0.8], ddof=1))
+    assert got["within_se"] == pytest.approx(0.2) and (got["min"], got["max"]) == (0.5, 1.0)
+    assert got["lowest_loss"] == 1.0 and got["loss_spread"] == pytest.approx(0.002 / 0.250) and got["spearman"] == pytest.approx(-1.0)
+    with pytest.raises(PleInputError, match="u = 2 has 1 scored row"):
+        seed_summary({"person": "upright", "rows": rows + [{"u": 2.0, "seed": 0, "paired_loss": 0.3, "utility": {"mean": None, "se": None}},
+                                                           {"u": 2.0, "seed": 1, "paired_loss": 0.3, "utility": {"mean": 1.0, "se": 0.1}}]})

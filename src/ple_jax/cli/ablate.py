@@ -232,6 +232,25 @@ def group_over_seeds(rows: list[dict], keys: tuple[str, ...]) -> list[dict]:
     return out
 
 
+def seed_summary(doc: dict) -> list[dict]:
+    """Per u of one person's ablate.json (--people): utility mean / between-seed s.d. / mean within-row s.e. over the seeds,
+    the lowest-inversion-loss row's utility, and Spearman's rank correlation of loss with utility."""
+    import numpy as np
+    from scipy.stats import spearmanr
+
+    out = []
+    for u in sorted({r["u"] for r in doc["rows"]}):
+        rows = [r for r in doc["rows"] if r["u"] == u and r["utility"]["mean"] is not None]
+        require(len(rows) >= 2, f"seed_summary: u = {u:g} has {len(rows)} scored row(s); a spread needs two seeds or more")
+        m = np.asarray([r["utility"]["mean"] for r in rows])
+        loss = np.asarray([r["paired_loss"] for r in rows])
+        out.append({"person": doc["person"], "u": u, "seeds": len(rows), "mean": float(m.mean()), "between_sd": float(m.std(ddof=1)),
+                    "within_se": float(np.mean([r["utility"]["se"] or 0.0 for r in rows])), "min": float(m.min()), "max": float(m.max()),
+                    "lowest_loss": float(m[np.argmin(loss)]), "loss_spread": float((loss.max() - loss.min()) / loss.min()),
+                    "spearman": float(spearmanr(loss, m).statistic)})
+    return out
+
+
 def format_markdown(doc: dict) -> str:
     what = _what(doc)
     c = doc["config"]
