@@ -70,6 +70,9 @@ def test_ablate_people_scores_every_row_with_the_persons_own_utility(scored_toy,
     capsys.readouterr()
     assert main(base + ["--teacher-queries", "12", "--people"]) == 2
     assert "--people needs --labels" in capsys.readouterr().err
+    save_labels(tmp_path / "alice.json", {"alice": labels}, 8)
+    assert main(base + ["--labels", str(tmp_path / "alice.json"), "--people"]) == 2
+    assert "unknown simulated person 'alice'" in capsys.readouterr().err
 
 
 def test_seed_summary_spread_over_seeds_and_rank_of_loss_against_utility():

@@ -141,6 +141,10 @@ def run_ablate(c: Ablate) -> dict:
     require(len(labels) == 1, f"{source}: ablate adapts one user; pick one with --users (has {sorted(labels)})")
     pairs = to_winner_loser(list(labels.values()))
     reference = task_reference(task, c.reference_random, c.reference_expert)
+    if c.people:  # an unknown person stops here, before any adaptation
+        from ple_jax.label.people import panel
+
+        panel(task).person(next(iter(labels)))
 
     pre = load_pretrained(c.checkpoint, c.step)
     data = make_data(pre, d4rl.episodes, d4rl.terminated)
