@@ -127,7 +127,7 @@ def run_ablate(c: Ablate) -> dict:
 
     from ple_jax.baselines.base import make_data
     from ple_jax.checkpoint import write_json_atomic
-    from ple_jax.cli.compare import _finite_or_none, _nan_mean_se, labels_for, preflight
+    from ple_jax.cli.compare import _finite_or_none, labels_for, preflight, utility_entry
     from ple_jax.data.labels import to_winner_loser
     from ple_jax.evaluate.agents import diffusion_agent, ple_eps_builder, ple_states
     from ple_jax.evaluate.results import user_summary
@@ -171,7 +171,7 @@ def run_ablate(c: Ablate) -> dict:
     for i, r in enumerate(rows):
         r.update(user_summary(run.returns[i], run.lengths[i], run.nan_actions[i], reference, {}))
         if criteria is not None:
-            r["utility"] = {**_nan_mean_se(run.criteria["utility"][i]), "per_episode": _finite_or_none(run.criteria["utility"][i])}
+            r["utility"] = utility_entry(run.criteria["utility"][i])
             r["features"] = {k.removeprefix("feature/"): _finite_or_none(v[i]) for k, v in run.criteria.items() if k.startswith("feature/")}
     doc = {
         "format": FORMAT,

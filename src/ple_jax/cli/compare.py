@@ -213,7 +213,8 @@ def run_compare(c: Compare) -> dict:
     configs = method_configs(c)
     out = Path(c.out)
     (out / "results").mkdir(parents=True, exist_ok=True)
-    key = jax.random.PRNGKey(c.seed if c.adapt_seed is None else c.adapt_seed)
+    adapt_seed = c.seed if c.adapt_seed is None else c.adapt_seed
+    key = jax.random.PRNGKey(adapt_seed)
     rows = []
     for name in c.methods:
         print(f"== {name}: adapting {len(names)} users", flush=True)
@@ -228,7 +229,7 @@ def run_compare(c: Compare) -> dict:
                                "method": _jsonable(configs[name])}, n_query=c.n_query or None)
         write_results(out / "results" / f"{name}.json", doc)
         if name == "ple":
-            write_adapted_ple(out / "adapted-ple.json", state, names, c, pre.step)
+            write_adapted_ple(out / "adapted-ple.json", state, names, c, pre.step, adapt_seed)
         n_updates = c.iql_steps if name == "pt_iql" else (0 if name == "diffuser" else c.n_adapt)
         chunk_s = np.asarray(state.metrics["time/chunk_s"])[0]
         row = {
@@ -251,8 +252,7 @@ def run_compare(c: Compare) -> dict:
             "final_metrics": {k: _tail_mean(v) for k, v in state.metrics.items() if k != "time/chunk_s"},
         }
         if criteria is not None:  # each person's own utility of their executed episodes (NaN: no full segment)
-            row["people_utility"] = {n: {**_nan_mean_se(run.criteria["utility"][i]), "per_episode": _finite_or_none(run.criteria["utility"][i])}
-                                     for i, n in enumerate(names)}
+            row["people_utility"] = {n: utility_entry(run.criteria["utility"][i]) for i, n in enumerate(names)}
         rows.append(row)
         print(format_table(rows[-1:]), flush=True)
         doc = {
@@ -286,20 +286,21 @@ def run_compare(c: Compare) -> dict:
     return doc
 
 
-def write_adapted_ple(path: Path, state, names: list, c: Compare, step: int) -> None:
+def write_adapted_ple(path: Path, state, names: list, c: Compare, step: int, seed: int) -> None:
     """The PLE method's inverted z_w, z_l [U, d_e] as a PLE file (the format `ple-jax adapt` writes)."""
     import numpy as np
 
     from ple_jax.checkpoint import write_json_atomic
-    from ple_jax.cli.core import PLE_FORMAT
+    from ple_jax.cli.core import ple_document
 
-    z_w, z_l = np.asarray(state.z_w), np.asarray(state.z_l)
     last = np.asarray(state.metrics["adapt/loss"])[:, -1]  # [U]: the last chunk's mean inversion loss
-    write_json_atomic(path, {
-        "format": PLE_FORMAT, "checkpoint": str(c.checkpoint), "checkpoint_step": step, "labels": str(c.labels),
-        "adapt": to_dict(fit_chunk(c.adapt, c.n_adapt)), "seed": c.seed if c.adapt_seed is None else c.adapt_seed,
-        "users": {n: {"z_w": z_w[i].tolist(), "z_l": z_l[i].tolist(), "final_loss": float(last[i])} for i, n in enumerate(names)},
-    })
+    write_json_atomic(path, ple_document(c.checkpoint, step, c.labels, to_dict(fit_chunk(c.adapt, c.n_adapt)), seed, names,
+                                         np.asarray(state.z_w), np.asarray(state.z_l), last))
+
+
+def utility_entry(x) -> dict:
+    """One user's utility over episodes [E] (NaN: no full segment): mean, s.e., episodes and the per-episode list."""
+    return {**_nan_mean_se(x), "per_episode": _finite_or_none(x)}
 
 
 def _finite_or_none(x) -> list:

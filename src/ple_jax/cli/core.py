@@ -126,19 +126,7 @@ def run_adapt(c: Adapt) -> None:
         partial.save(g, np.asarray(st.z_w), np.asarray(st.z_l), np.asarray(h[-1]))
     parts = [partial.load(g) for g in range(len(groups))]
     z_w, z_l, last = (np.concatenate([p[i] for p in parts]) for i in range(3))
-    doc = {
-        "format": PLE_FORMAT,
-        "checkpoint": str(c.checkpoint),
-        "checkpoint_step": pre.step,
-        "labels": str(c.labels),
-        "adapt": to_dict(c.adapt),
-        "seed": c.seed,
-        "users": {
-            n: {"z_w": z_w[i].tolist(), "z_l": z_l[i].tolist(), "final_loss": float(last[i])}
-            for i, n in enumerate(names)
-        },
-    }
-    write_json_atomic(c.out, doc)
+    write_json_atomic(c.out, ple_document(c.checkpoint, pre.step, c.labels, to_dict(c.adapt), c.seed, names, z_w, z_l, last))
     partial.remove()
     print(f"adapted {len(names)} users -> {c.out}")
 
@@ -177,6 +165,16 @@ class _PartialAdapt:
 
     def remove(self) -> None:
         shutil.rmtree(self.directory, ignore_errors=True)
+
+
+def ple_document(checkpoint, step: int, labels, adapt: dict, seed: int, names: list, z_w, z_l, final_loss) -> dict:
+    """A PLE file (ple_jax.ple/1, what load_ple reads): per user z_w, z_l [d_e] of the rows of [U, d_e] and the
+    last inversion loss [U], with the run that made them."""
+    return {
+        "format": PLE_FORMAT, "checkpoint": str(checkpoint), "checkpoint_step": step, "labels": str(labels), "adapt": adapt, "seed": seed,
+        "users": {n: {"z_w": np.asarray(z_w[i]).tolist(), "z_l": np.asarray(z_l[i]).tolist(), "final_loss": float(final_loss[i])}
+                  for i, n in enumerate(names)},
+    }
 
 
 def load_ple(path: Path, d_e: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
