@@ -3,7 +3,8 @@ seeds`, one `ple-jax ablate --people` run per person), against its inversion los
 planner and reward-model guidance of a `compare --people` run on the same evaluation seed as horizontal bands
 (same start states, other sampling noise: not paired with the rows). Prints, per person and u, the spread over seeds
 (between-seed s.d. of the rows' means next to their own mean s.e.), the lowest-loss row's utility and the rank
-correlation of inversion loss with utility (negative: lower loss, higher utility).
+correlation of inversion loss with utility (negative: lower loss, higher utility), and how far apart the seeds'
+inverted z_w (z_l) land (mean pairwise distance; ablate.json files that carry z).
 
     python experiments/people_seeds_plot.py runs/qd-walker/people/seeds --baselines runs/qd-walker/people/closed-loop-v1-seed2 \
         --out seeds.png
@@ -33,12 +34,14 @@ def main() -> None:
     docs = [json.loads(p.read_text()) for p in sorted(a.seeds_dir.glob("*/ablate.json"))]
     if not docs:
         raise SystemExit(f"{a.seeds_dir}: no <person>/ablate.json")
-    print("| person | u | mean over seeds | between-seed s.d. | mean row s.e. | min / max | lowest-loss row | loss spread | Spearman(loss, utility) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| person | N_adapt | u | mean over seeds | between-seed s.d. | mean row s.e. | min / max | lowest-loss row | loss spread "
+          "| Spearman(loss, utility) | z_w / z_l spread over seeds | z_w − z_l |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for doc in docs:
         for r in seed_summary(doc):
-            print(f"| {r['person']} | {r['u']:g} | {r['mean']:+.2f} | {r['between_sd']:.2f} | {r['within_se']:.2f} | {r['min']:+.2f} / {r['max']:+.2f} "
-                  f"| {r['lowest_loss']:+.2f} | {100 * r['loss_spread']:.3f} % | {r['spearman']:+.2f} |")
+            z = f"{r['z_w_spread']:.2f} / {r['z_l_spread']:.2f} | {r['z_gap']:.2f}" if "z_gap" in r else "— | —"
+            print(f"| {r['person']} | {r['n_adapt']} | {r['u']:g} | {r['mean']:+.2f} | {r['between_sd']:.2f} | {r['within_se']:.2f} "
+                  f"| {r['min']:+.2f} / {r['max']:+.2f} | {r['lowest_loss']:+.2f} | {100 * r['loss_spread']:.3f} % | {r['spearman']:+.2f} | {z} |")
     base = {}
     if a.baselines is not None:
         for r in json.loads((a.baselines / "compare.json").read_text())["rows"]:
@@ -52,10 +55,12 @@ def main() -> None:
                 m, se = base[method][person]["mean"], base[method][person]["se"] or 0.0
                 ax.axhspan(m - se, m + se, color=colour, alpha=0.25, lw=0)
                 ax.axhline(m, color=colour, lw=1, label=method)
-        for u, marker in zip(sorted({r["u"] for r in doc["rows"]}), "os^v"):
-            rows = [r for r in doc["rows"] if r["u"] == u and r["utility"]["mean"] is not None]
+        groups = sorted({(r["n_adapt"], r["u"]) for r in doc["rows"]})
+        for (n, u), marker in zip(groups, "os^v<>Dp"):
+            rows = [r for r in doc["rows"] if (r["n_adapt"], r["u"]) == (n, u) and r["utility"]["mean"] is not None]
+            name = f"PLE u = {u:g}" + (f", N_adapt {n}" if len({g[0] for g in groups}) > 1 else "")
             ax.errorbar([r["paired_loss"] for r in rows], [r["utility"]["mean"] for r in rows], [r["utility"]["se"] or 0.0 for r in rows],
-                        fmt=marker, capsize=2, label=f"PLE u = {u:g}")
+                        fmt=marker, capsize=2, label=name)
         ax.set(title=person, xlabel="inversion loss (paired)")
         ax.ticklabel_format(axis="x", style="plain", useOffset=False)
         ax.tick_params(axis="x", labelrotation=30, labelsize=7)

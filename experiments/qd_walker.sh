@@ -18,7 +18,7 @@
 #
 # RUN (default runs/qd-walker), QD_ITERATIONS (300), QD_BATCH (1024: the MJX walker is latency-bound on a GPU at 256, docs/LABELLING.md), QD_EPISODE_LENGTH (1000), QD_MINUTES (5),
 # QD_EPISODES (800), QD_RUN (the repertoire export and prune read, default $RUN/qd),
-# PRETRAIN_MINUTES (4), N_ADAPT (300), EPISODES (5), U (PLE's loser weight u, 0.02), SEEDS (6).
+# PRETRAIN_MINUTES (4), N_ADAPT (300; when set, vfinal's and seeds' folders are tagged -n<N_ADAPT>), EPISODES (5), U (PLE's loser weight u, 0.02), SEEDS (6).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PLE=${PLE:-ple-jax}
@@ -66,7 +66,7 @@ stage_vsweep() {
 }
 # ...then measured on seed 2 (EPISODES, default 20) against both baselines: V=<the chosen v> qd_walker.sh vfinal
 stage_vfinal() {
-  people_compare "$RUN/people/closed-loop-v${V:?set V to the guidance strength chosen by vsweep}${U:+-u$U}-seed2" 2 "${EPISODES:-20}" "$V" ple diffuser guided
+  people_compare "$RUN/people/closed-loop-v${V:?set V to the guidance strength chosen by vsweep}${U:+-u$U}${N_ADAPT:+-n$N_ADAPT}-seed2" 2 "${EPISODES:-20}" "$V" ple diffuser guided
 }
 # open loop, seed 1: plans under each person's top / bottom episodes' z, their inverted PLE at u = 0.02 and at US
 stage_steer() {
@@ -93,11 +93,12 @@ stage_oraclefinal() {
 stage_seeds() {
   local p
   for p in $(python3 -c "import json, sys; print(' '.join(json.load(open(sys.argv[1]))['users']))" "$RUN/people/people.json"); do
-    [ -f "$RUN/people/seeds/$p/ablate.json" ] && continue
+    local out="$RUN/people/seeds${N_ADAPT:+-n$N_ADAPT}/$p"
+    [ -f "$out/ablate.json" ] && continue
     $PLE ablate --checkpoint "$RUN/pretrain" --dataset "$DATA" --task walker2d --labels "$RUN/people/people.json" --users "$p" --people \
       --priors uniform --seeds "${SEEDS:-6}" --u 0.02 2 --n-adapt "${N_ADAPT:-300}" --adapt.batch-size 16 --adapt.chunk-size 100 \
       --adapt.lr 0.02 --sample.v 1.0 --sample.n-steps 10 --episodes "${EPISODES:-10}" --replan-every 4 --eval-seed 2 \
-      --out "$RUN/people/seeds/$p" --no-progress
+      --out "$out" --no-progress
   done
 }
 

@@ -13,7 +13,7 @@ command on each checkpoint. --people scores every row with the label file's user
 utility of the executed episodes, as `compare --people`) instead of the return: how much one person's result
 depends on the inversion's prior and seed, and whether the inversion loss tells the better rows apart.
 
-Writes <out>/ablate.json (every row's episodes and summary), <out>/ablate.md (tables: mean ± s.e. over seeds)
+Writes <out>/ablate.json (every row's episodes, summary and inverted z_w, z_l), <out>/ablate.md (tables: mean ± s.e. over seeds)
 and <out>/ablate.png (score vs u per prior; score vs N_adapt).
 """
 
@@ -170,6 +170,7 @@ def run_ablate(c: Ablate) -> dict:
     run = run_evaluation(env, agent, states, cfg, criteria=criteria, user_ids=np.zeros(len(rows), np.int32))  # same noise for every row
     for i, r in enumerate(rows):
         r.update(user_summary(run.returns[i], run.lengths[i], run.nan_actions[i], reference, {}))
+        r["z_w"], r["z_l"] = zw[src[i]].tolist(), zl[src[i]].tolist()  # the row's inverted PLE pair [d_e] each
         if criteria is not None:
             r["utility"] = utility_entry(run.criteria["utility"][i])
             r["features"] = {k.removeprefix("feature/"): _finite_or_none(v[i]) for k, v in run.criteria.items() if k.startswith("feature/")}
@@ -237,21 +238,28 @@ def group_over_seeds(rows: list[dict], keys: tuple[str, ...]) -> list[dict]:
 
 
 def seed_summary(doc: dict) -> list[dict]:
-    """Per u of one person's ablate.json (--people): utility mean / between-seed s.d. / mean within-row s.e. over the seeds,
-    the lowest-inversion-loss row's utility, and Spearman's rank correlation of loss with utility."""
+    """Per (N_adapt, u) of one person's ablate.json (--people): utility mean / between-seed s.d. / mean within-row s.e.
+    over the seeds, the lowest-inversion-loss row's utility, Spearman's rank correlation of loss with utility and,
+    where the rows carry their z pair, how far apart the seeds' inversions land: mean pairwise Euclidean distance of
+    z_w (and z_l) between seeds, and mean ||z_w − z_l||."""
     import numpy as np
+    from scipy.spatial.distance import pdist
     from scipy.stats import spearmanr
 
     out = []
-    for u in sorted({r["u"] for r in doc["rows"]}):
-        rows = [r for r in doc["rows"] if r["u"] == u and r["utility"]["mean"] is not None]
-        require(len(rows) >= 2, f"seed_summary: u = {u:g} has {len(rows)} scored row(s); a spread needs two seeds or more")
+    for n, u in sorted({(r["n_adapt"], r["u"]) for r in doc["rows"]}):
+        rows = [r for r in doc["rows"] if (r["n_adapt"], r["u"]) == (n, u) and r["utility"]["mean"] is not None]
+        require(len(rows) >= 2, f"seed_summary: N_adapt {n}, u = {u:g} has {len(rows)} scored row(s); a spread needs two seeds or more")
         m = np.asarray([r["utility"]["mean"] for r in rows])
         loss = np.asarray([r["paired_loss"] for r in rows])
-        out.append({"person": doc["person"], "u": u, "seeds": len(rows), "mean": float(m.mean()), "between_sd": float(m.std(ddof=1)),
-                    "within_se": float(np.mean([r["utility"]["se"] or 0.0 for r in rows])), "min": float(m.min()), "max": float(m.max()),
-                    "lowest_loss": float(m[np.argmin(loss)]), "loss_spread": float((loss.max() - loss.min()) / loss.min()),
-                    "spearman": float(spearmanr(loss, m).statistic)})
+        s = {"person": doc["person"], "n_adapt": n, "u": u, "seeds": len(rows), "mean": float(m.mean()), "between_sd": float(m.std(ddof=1)),
+             "within_se": float(np.mean([r["utility"]["se"] or 0.0 for r in rows])), "min": float(m.min()), "max": float(m.max()),
+             "lowest_loss": float(m[np.argmin(loss)]), "loss_spread": float((loss.max() - loss.min()) / loss.min()),
+             "spearman": float(spearmanr(loss, m).statistic)}
+        if all("z_w" in r for r in rows):  # ablate.json since session 17
+            zw, zl = np.asarray([r["z_w"] for r in rows]), np.asarray([r["z_l"] for r in rows])
+            s.update(z_w_spread=float(pdist(zw).mean()), z_l_spread=float(pdist(zl).mean()), z_gap=float(np.linalg.norm(zw - zl, axis=1).mean()))
+        out.append(s)
     return out
 
 
