@@ -3,6 +3,7 @@
 made before compare.md had its own paired table, and across runs (PLE from one run, the baselines from another).
 
     python experiments/people_paired.py RUN_DIR [--ple-from OTHER_RUN_DIR]   # markdown table on stdout
+    python experiments/people_paired.py RUN_A --methods RUN_B:ple diffuser    # PLE of run A minus PLE of run B, and Diffuser
 """
 
 from __future__ import annotations
@@ -34,10 +35,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", type=Path)
     ap.add_argument("--ple-from", type=Path, default=None, help="take the ple rows from this run (same seeds) instead")
-    ap.add_argument("--methods", nargs="+", default=["diffuser", "guided"])
+    ap.add_argument("--methods", nargs="+", default=["diffuser", "guided"], help="methods of RUN, or OTHER_RUN:method")
     a = ap.parse_args()
     ple, ple_len, ple_seeds = per_episode(a.ple_from or a.run, "ple")
-    others = {m: per_episode(a.run, m) for m in a.methods}
+    others = {m: per_episode(Path(m.rpartition(":")[0]) if ":" in m else a.run, m.rpartition(":")[2]) for m in a.methods}
     for m, (_, _, seeds) in others.items():
         if seeds != ple_seeds:
             raise SystemExit(f"{m} was evaluated on seeds {seeds}, ple on {ple_seeds}: not paired")
