@@ -42,8 +42,10 @@ def main() -> None:
     for m, (_, _, seeds) in others.items():
         if seeds != ple_seeds:
             raise SystemExit(f"{m} was evaluated on seeds {seeds}, ple on {ple_seeds}: not paired")
+    label = lambda m: f"{Path(m.rpartition(':')[0]).name}:{m.rpartition(':')[2]}" if ":" in m else m  # OTHER_RUN by its folder's name
     fmt = lambda c: "n/a" if c["mean"] is None else f"{c['mean']:+.2f} ± {c['se']:.2f}"
-    head = ["person", "ple"] + a.methods + [f"ple − {m}" for m in a.methods] + ["episode lengths " + " / ".join(["ple"] + a.methods)]
+    names = [label(m) for m in a.methods]
+    head = ["person", "ple"] + names + [f"ple − {m}" for m in names] + ["episode lengths " + " / ".join(["ple"] + names)]
     print("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
     for n in ple:
         means = [mean_se(ple[n])] + [mean_se(others[m][0][n]) for m in a.methods]
