@@ -18,7 +18,8 @@
 #
 # RUN (default runs/qd-walker), QD_ITERATIONS (300), QD_BATCH (1024: the MJX walker is latency-bound on a GPU at 256, docs/LABELLING.md), QD_EPISODE_LENGTH (1000), QD_MINUTES (5),
 # QD_EPISODES (800), QD_RUN (the repertoire export and prune read, default $RUN/qd),
-# PRETRAIN_MINUTES (4), N_ADAPT (300; when set, vfinal's and seeds' folders are tagged -n<N_ADAPT>), EPISODES (5), U (PLE's loser weight u, 0.02), SEEDS (6).
+# PRETRAIN_MINUTES (4), N_ADAPT (300; when set, vfinal's and seeds' folders are tagged -n<N_ADAPT>), EPISODES (5), U (PLE's loser weight u, 0.02), SEEDS (6),
+# N_SWEEP (seeds: more N_adapt values, at u = 0.02).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PLE=${PLE:-ple-jax}
@@ -96,7 +97,7 @@ stage_seeds() {
     local out="$RUN/people/seeds${N_ADAPT:+-n$N_ADAPT}/$p"
     [ -f "$out/ablate.json" ] && continue
     $PLE ablate --checkpoint "$RUN/pretrain" --dataset "$DATA" --task walker2d --labels "$RUN/people/people.json" --users "$p" --people \
-      --priors uniform --seeds "${SEEDS:-6}" --u 0.02 2 --n-adapt "${N_ADAPT:-300}" --adapt.batch-size 16 --adapt.chunk-size 100 \
+      --priors uniform --seeds "${SEEDS:-6}" --u 0.02 2 --n-adapt "${N_ADAPT:-300}" ${N_SWEEP:+--n-adapt-sweep $N_SWEEP} --adapt.batch-size 16 --adapt.chunk-size 100 \
       --adapt.lr 0.02 --sample.v 1.0 --sample.n-steps 10 --episodes "${EPISODES:-10}" --replan-every 4 --eval-seed 2 \
       --out "$out" --no-progress
   done
