@@ -38,13 +38,13 @@ def main() -> None:
     ap.add_argument("--methods", nargs="+", default=["diffuser", "guided"], help="methods of RUN, or OTHER_RUN:method")
     a = ap.parse_args()
     ple, ple_len, ple_seeds = per_episode(a.ple_from or a.run, "ple")
-    others = {m: per_episode(Path(m.rpartition(":")[0]) if ":" in m else a.run, m.rpartition(":")[2]) for m in a.methods}
+    source = lambda m: (Path(m.rpartition(":")[0]), m.rpartition(":")[2]) if ":" in m else (a.run, m)  # (run, method)
+    others = {m: per_episode(*source(m)) for m in a.methods}
     for m, (_, _, seeds) in others.items():
         if seeds != ple_seeds:
             raise SystemExit(f"{m} was evaluated on seeds {seeds}, ple on {ple_seeds}: not paired")
-    label = lambda m: f"{Path(m.rpartition(':')[0]).name}:{m.rpartition(':')[2]}" if ":" in m else m  # OTHER_RUN by its folder's name
     fmt = lambda c: "n/a" if c["mean"] is None else f"{c['mean']:+.2f} ± {c['se']:.2f}"
-    names = [label(m) for m in a.methods]
+    names = [f"{source(m)[0].name}:{source(m)[1]}" if ":" in m else m for m in a.methods]  # OTHER_RUN by its folder's name
     head = ["person", "ple"] + names + [f"ple − {m}" for m in names] + ["episode lengths " + " / ".join(["ple"] + names)]
     print("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
     for n in ple:
