@@ -98,6 +98,11 @@ class AdaptConfig:
     """Preference inversion: Adam on (z_w, z_l) per user, θ frozen. Paper: N_adapt = 5000.
 
     project: clip z to [0, 1] after each step (the range f's sigmoid gave the model in pretraining).
+    objective: 'paper' (the reference: each z fits its own segments' denoising error) or 'contrastive'
+    (our extension: z_w makes winners more likely than losers relative to ε(∅), Diffusion-DPO's form;
+    beta converts per-element errors to logits). space: 'box' (z free in [0, 1]^{d_e}, the paper) or
+    'simplex' (z a convex combination of the dataset episodes' f(τ_full); its logits want lr ≈ 0.1).
+    See ple_jax.adapt.inversion; measured A/B in docs/RESULTS.md.
     batching: 'fold' puts all users into one U-Net batch (the gradient of Σ_u L_u w.r.t. the stacked
     z is exactly the stack of per-user gradients); 'vmap' maps the per-user loss over users.
     """
@@ -108,7 +113,10 @@ class AdaptConfig:
     prior: Literal["uniform", "gaussian", "fixed"] = struct.field(pytree_node=False, default="uniform")
     project: bool = struct.field(pytree_node=False, default=True)
     batching: Literal["fold", "vmap"] = struct.field(pytree_node=False, default="fold")
+    objective: Literal["paper", "contrastive"] = struct.field(pytree_node=False, default="paper")
+    space: Literal["box", "simplex"] = struct.field(pytree_node=False, default="box")
     lr: float = 1e-2
+    beta: float = 100.0
     # Scale (ple_jax.parallel): users per compiled call ≤ max_users_per_call and within
     # memory_budget_bytes per device (None: 85 % of the device's free memory; CPU: half the RAM);
     # compute_dtype 'bfloat16' runs the frozen U-Net in bf16 (z and Adam state stay float32).
@@ -121,6 +129,9 @@ class AdaptConfig:
         require(self.n_steps > 0 and self.batch_size > 0 and self.chunk_size > 0, "adapt: n_steps, batch_size, chunk_size must be > 0")
         require(self.batching in ("fold", "vmap"), f"adapt.batching must be fold|vmap, got {self.batching!r}")
         require(float(self.lr) > 0, f"adapt.lr must be > 0, got {self.lr}")
+        require(self.objective in ("paper", "contrastive"), f"adapt.objective must be paper|contrastive, got {self.objective!r}")
+        require(self.space in ("box", "simplex"), f"adapt.space must be box|simplex, got {self.space!r}")
+        require(float(self.beta) > 0, f"adapt.beta must be > 0, got {self.beta}")
         require(self.max_users_per_call is None or self.max_users_per_call > 0, f"adapt.max_users_per_call must be > 0, got {self.max_users_per_call}")
         require(self.memory_budget_bytes is None or self.memory_budget_bytes > 0, f"adapt.memory_budget_bytes must be > 0, got {self.memory_budget_bytes}")
         require(self.compute_dtype in ("float32", "bfloat16"), f"adapt.compute_dtype must be float32|bfloat16, got {self.compute_dtype!r}")

@@ -1,6 +1,21 @@
 """Preference inversion: per user, optimise a winner and a loser PLE (z_w, z_l) ∈ [0,1]^{d_e}
-with θ and f frozen, on
+with θ and f frozen. Two objectives (`AdaptConfig.objective`) and two search spaces (`AdaptConfig.space`):
+
+objective 'paper' (the reference, the paper's eq. for L_inversion):
     L(z_w, z_l) = E_{k, ε, pair} ||ε − ε_θ(x^w_k, z_w, k)||² + ||ε − ε_θ(x^l_k, z_l, k)||².
+  It fits z_w to the winners alone. When a user's winners mix several behaviours, the z that best
+  reconstructs all of them is an average, ε(∅)-like context, and the planner hardly moves
+  (docs/RESULTS.md, "Preference inversion").
+objective 'contrastive' (our extension; Diffusion-DPO's form applied to z, with ε(∅) as the reference):
+    m(x, c) = ||ε − ε_θ(x_k, c, k)||² (per-element mean, the same k and ε for a pair's two segments),
+    d(x, c) = m(x, c) − m(x, ∅)                  (< 0: c explains x better than the unconditional model),
+    L(z_w, z_l) = E_pair [ −log σ(β (d(x^l, z_w) − d(x^w, z_w))) − log σ(β (d(x^w, z_l) − d(x^l, z_l))) ]:
+  z_w must make each winner more likely than its loser (relative to ε(∅)), z_l the reverse. β (traced)
+  converts per-element errors into logits.
+space 'box': z itself is free in [0, 1]^{d_e} (clipped after each step when cfg.project), as in the paper.
+space 'simplex': z = softmax(a) · anchors, a ∈ R^M free, anchors [M, d_e] the dataset episodes' f(τ_full)
+  (`dataset_anchors`): z stays on the convex hull of embeddings the planner was trained on. Starts at
+  a = 0 (the anchors' mean); restarts differ by their minibatches.
 
 Many users in one compiled call. A user's result does not depend on who else is in the batch:
 its prior draw and every minibatch, k and ε come from `fold_in(key, user_id)` (one
@@ -42,7 +57,7 @@ from tqdm.auto import tqdm
 
 from ple_jax.adapt import rng
 from ple_jax.config import AdaptConfig
-from ple_jax.data.episodes import gather_segments
+from ple_jax.data.episodes import episode_means, gather_segments
 from ple_jax.data.labels import WinnerLoser
 from ple_jax.diffusion.losses import denoising_error
 from ple_jax.diffusion.schedule import Schedule
@@ -53,37 +68,49 @@ from ple_jax.types import Array, Metrics, Params, PRNGKey
 PRIORS = ("uniform", "gaussian", "fixed")
 
 
+SPACES = ("box", "simplex")
+OBJECTIVES = ("paper", "contrastive")
+
+
 @struct.dataclass
 class AdaptState:
-    """step scalar · z_w, z_l [U, d_e] · opt_state (Adam moments [U, d_e], count scalar) · lr [U]
-    (each row's learning rate: cfg.lr, or the sweep's; in the state, so a new lr needs no new program)."""
+    """step scalar · z_w, z_l [U, d_e] (the current PLEs) · a_w, a_l: what Adam moves ([U, d_e] = z in the
+    box space, logits [U, M] over the anchors in the simplex space) · opt_state (Adam moments shaped like
+    (a_w, a_l), count scalar) · lr [U], beta [U] (each row's learning rate and contrastive β: cfg's, or
+    the sweep's; in the state, so new values need no new program)."""
 
     step: Array
     z_w: Array
     z_l: Array
+    a_w: Array
+    a_l: Array
     opt_state: optax.OptState
     lr: Array
+    beta: Array
 
 
 @struct.dataclass
 class RowHyper:
     """Per-row hyper-parameters: seed [U] int32 (0: the call's key; s: fold_in(key, s)), lr [U]
-    float32, prior [U] int32 (index into PRIORS)."""
+    float32, prior [U] int32 (index into PRIORS), beta [U] float32 (the contrastive objective's β)."""
 
     seed: Array
     lr: Array
     prior: Array
+    beta: Array
 
 
 @struct.dataclass
 class AdaptData:
     """diffused [E, L, D]: the normalised dataset the labels index · pairs [U, N] · user_ids [U] ·
-    hyper: per-row RowHyper [U] (only its seeds are read here) or None (= seeds 0)."""
+    hyper: per-row RowHyper [U] (only its seeds are read here) or None (= seeds 0) · anchors [M, d_e]:
+    the simplex space's embeddings (None in the box space)."""
 
     diffused: Array
     pairs: WinnerLoser
     user_ids: Array
     hyper: RowHyper | None = None
+    anchors: Array | None = None
 
 
 def prior_from_bits(b: Array, prior: str) -> Array:
@@ -101,8 +128,26 @@ def draw_prior(key: PRNGKey, prior: str, shape: tuple[int, ...]) -> Array:
 
 
 def default_hyper(cfg: AdaptConfig, n: int) -> RowHyper:
-    """Rows of a plain run: seed 0, cfg.lr, cfg.prior (host arrays [n])."""
-    return RowHyper(seed=np.zeros(n, np.int32), lr=np.full(n, float(cfg.lr), np.float32), prior=np.full(n, PRIORS.index(cfg.prior), np.int32))
+    """Rows of a plain run: seed 0, cfg.lr, cfg.prior, cfg.beta (host arrays [n])."""
+    return RowHyper(seed=np.zeros(n, np.int32), lr=np.full(n, float(cfg.lr), np.float32), prior=np.full(n, PRIORS.index(cfg.prior), np.int32),
+                    beta=np.full(n, float(cfg.beta), np.float32))
+
+
+def dataset_anchors(planner: Planner, params: Params, context) -> Array:
+    """f(τ_full) of every dataset episode, [E, d_e]: the simplex space's anchors. context: the
+    ContextTable of the normalised dataset (PretrainData.context)."""
+    return planner.encode_pooled(params, episode_means(context))
+
+
+def label_mean_ple(anchors: Array, pairs: WinnerLoser) -> tuple[np.ndarray, np.ndarray]:
+    """The label-only estimate (a baseline, no inversion): z_w = mean f(τ_full) of the episodes the user's
+    winners come from, z_l the same for the losers. anchors [E, d_e], pairs [U, N] -> z_w, z_l [U, d_e]."""
+    a = np.asarray(anchors)
+    valid = np.asarray(pairs.valid, np.float32)  # [U, N]
+    n = np.maximum(valid.sum(1, keepdims=True), 1.0)
+    z_w = np.einsum("un,und->ud", valid, a[np.asarray(pairs.episode_w)]) / n
+    z_l = np.einsum("un,und->ud", valid, a[np.asarray(pairs.episode_l)]) / n
+    return z_w.astype(np.float32), z_l.astype(np.float32)
 
 
 def compute_dtype(name: str):
@@ -135,15 +180,16 @@ def make_eps_fn(planner: Planner, params: Params, ctx: Array, use: Array, dtype)
 
 @dataclasses.dataclass(frozen=True)
 class Adapter:
-    """init(key, user_ids [U], hyper=None) -> AdaptState; adapt_chunk(state, params, data, key) ->
+    """init(key, user_ids [U], hyper=None, anchors=None) -> AdaptState; adapt_chunk(state, params, data, key) ->
     (state, {'adapt/loss': [U]}) runs cfg.chunk_size steps; user_loss(params, z_w, z_l, batch);
-    draw_batch(key, diffused, pairs, row) -> one row's minibatch (what user_loss takes)."""
+    draw_batch(key, diffused, pairs, row) -> one row's minibatch (what user_loss takes); d_e."""
 
     cfg: AdaptConfig
     init: Callable[..., AdaptState]
     adapt_chunk: Callable[[AdaptState, Params, AdaptData, PRNGKey], tuple[AdaptState, Metrics]]
     user_loss: Callable[..., Array]
     draw_batch: Callable[..., tuple]
+    d_e: int
 
 
 def paired_loss(adapter: Adapter, params: Params, diffused: Array, pairs: WinnerLoser, z_w: Array, z_l: Array, key: PRNGKey,
@@ -162,6 +208,8 @@ def make_adapt(cfg: AdaptConfig, planner: Planner, schedule: Schedule) -> Adapte
     d_e, h, s = mcfg.d_e, mcfg.horizon, mcfg.obs_dim
     dtype = compute_dtype(cfg.compute_dtype)
     adam = optax.scale_by_adam()  # lr applied per row below: optax.adam = scale_by_adam, then × −lr
+    simplex = cfg.space == "simplex"
+    contrastive = cfg.objective == "contrastive"
 
     def row_keys(key: PRNGKey, user_ids: Array, hyper: RowHyper | None) -> Array:
         """[U] keys fold_in(seed_key(key, seed), user_id) (seed 0 without hyper)."""
@@ -169,19 +217,33 @@ def make_adapt(cfg: AdaptConfig, planner: Planner, schedule: Schedule) -> Adapte
             return jax.vmap(lambda uid: jax.random.fold_in(key, uid))(user_ids)
         return jax.vmap(lambda sd, uid: jax.random.fold_in(rng.seed_key(key, sd), uid))(hyper.seed, user_ids)
 
-    def init(key: PRNGKey, user_ids: Array, hyper: RowHyper | None = None) -> AdaptState:
-        b = jax.vmap(lambda k: rng.bits(jax.random.fold_in(k, 0), 2 * d_e))(row_keys(key, user_ids, hyper))  # [U, 2 d_e]
-        if hyper is None:
-            z = prior_from_bits(b, cfg.prior)
+    def to_z(a_w: Array, a_l: Array, anchors: Array | None) -> tuple[Array, Array]:
+        """What Adam moves -> the PLEs [U, d_e] (identity in the box space)."""
+        if not simplex:
+            return a_w, a_l
+        return jax.nn.softmax(a_w, -1) @ anchors, jax.nn.softmax(a_l, -1) @ anchors
+
+    def init(key: PRNGKey, user_ids: Array, hyper: RowHyper | None = None, anchors: Array | None = None) -> AdaptState:
+        n = user_ids.shape[0]
+        if simplex:
+            require(anchors is not None, "adapt: space='simplex' needs anchors (dataset_anchors)")
+            a_w = a_l = jnp.zeros((n, anchors.shape[0]), jnp.float32)
         else:
-            z = jnp.stack([prior_from_bits(b, p) for p in PRIORS])[hyper.prior, jnp.arange(b.shape[0])]
-        z_w, z_l = z[:, :d_e], z[:, d_e:]
-        lr = jnp.full((b.shape[0],), cfg.lr, jnp.float32) if hyper is None else hyper.lr.astype(jnp.float32)
-        return AdaptState(jnp.zeros((), jnp.int32), z_w, z_l, adam.init((z_w, z_l)), lr)
+            b = jax.vmap(lambda k: rng.bits(jax.random.fold_in(k, 0), 2 * d_e))(row_keys(key, user_ids, hyper))  # [U, 2 d_e]
+            if hyper is None:
+                z = prior_from_bits(b, cfg.prior)
+            else:
+                z = jnp.stack([prior_from_bits(b, p) for p in PRIORS])[hyper.prior, jnp.arange(b.shape[0])]
+            a_w, a_l = z[:, :d_e], z[:, d_e:]
+        z_w, z_l = to_z(a_w, a_l, anchors)
+        lr = jnp.full((n,), cfg.lr, jnp.float32) if hyper is None else hyper.lr.astype(jnp.float32)
+        beta = jnp.full((n,), cfg.beta, jnp.float32) if hyper is None else hyper.beta.astype(jnp.float32)
+        return AdaptState(jnp.zeros((), jnp.int32), z_w, z_l, a_w, a_l, adam.init((a_w, a_l)), lr, beta)
 
     def draw_batch(key: PRNGKey, diffused: Array, pairs: WinnerLoser, row: Array):
         """One user's minibatch from one bits draw: x_w, x_l [B, H, D] of B decided pairs picked
-        uniformly with replacement, steps k_w, k_l [B] and noise n_w, n_l [B, H, D]."""
+        uniformly with replacement, steps k_w, k_l [B] and noise n_w, n_l [B, H, D] (the contrastive
+        objective uses k_w, n_w for both segments of a pair)."""
         bsz, d = cfg.batch_size, diffused.shape[-1]
         words = rng.bits(key, 3 * bsz + 2 * bsz * h * d)
         pick = rng.pick_valid(words[:bsz], pairs.valid[row])
@@ -191,27 +253,45 @@ def make_adapt(cfg: AdaptConfig, planner: Planner, schedule: Schedule) -> Adapte
         x_l = gather_segments(diffused, pairs.episode_l[row, pick], pairs.start_l[row, pick], h)
         return x_w, x_l, k[:bsz], noise[0], k[bsz:], noise[1]
 
-    def user_loss(params: Params, z_w: Array, z_l: Array, batch) -> Array:
-        """One user: z_w, z_l [d_e] -> scalar loss (mean over its minibatch). params in compute dtype."""
-        x_w, x_l, k_w, n_w, k_l, n_l = batch
-        b = x_w.shape[0]
-        x0 = jnp.concatenate([x_w, x_l])
-        ctx = jnp.concatenate([jnp.broadcast_to(z_w, (b, d_e)), jnp.broadcast_to(z_l, (b, d_e))])
-        eps_fn = make_eps_fn(planner, params, ctx, jnp.ones((2 * b,), bool), dtype)
-        err = denoising_error(eps_fn, schedule, x0, jnp.concatenate([k_w, k_l]), jnp.concatenate([n_w, n_l]), s)
-        return 2.0 * err.mean()  # = mean_B(err_w + err_l)
+    def row_losses(params: Params, z_w: Array, z_l: Array, beta: Array, batches) -> Array:
+        """R rows in one U-Net call: z_w, z_l [R, d_e], beta [R], batches with leading [R, B] -> loss [R]
+        (params in compute dtype). paper: mean_B(err_w + err_l) on a [2RB] batch; contrastive: the six
+        errors m(x^w|x^l, z_w|z_l|∅) of each pair on a [6RB] batch."""
+        x_w, x_l, k_w, n_w, k_l, n_l = batches
+        r, b = x_w.shape[:2]
+        flat = lambda a: a.reshape((r * b,) + a.shape[2:])
+        rep = lambda z: jnp.repeat(z, b, axis=0)
+        if not contrastive:
+            x0 = jnp.concatenate([flat(x_w), flat(x_l)])
+            ctx = jnp.concatenate([rep(z_w), rep(z_l)])
+            eps_fn = make_eps_fn(planner, params, ctx, jnp.ones((2 * r * b,), bool), dtype)
+            err = denoising_error(eps_fn, schedule, x0, jnp.concatenate([flat(k_w), flat(k_l)]), jnp.concatenate([flat(n_w), flat(n_l)]), s)
+            return err.reshape(2, r, b).sum(0).mean(-1)
+        xw, xl, k, noise = flat(x_w), flat(x_l), flat(k_w), flat(n_w)
+        zero = jnp.zeros((r * b, d_e), rep(z_w).dtype)
+        x0 = jnp.concatenate([xw, xl, xw, xl, xw, xl])
+        ctx = jnp.concatenate([rep(z_w), rep(z_w), rep(z_l), rep(z_l), zero, zero])
+        use = jnp.concatenate([jnp.ones((4 * r * b,), bool), jnp.zeros((2 * r * b,), bool)])
+        eps_fn = make_eps_fn(planner, params, ctx, use, dtype)
+        err = denoising_error(eps_fn, schedule, x0, jnp.tile(k, 6), jnp.tile(noise, (6, 1, 1)), s).reshape(6, r, b)
+        m_ww, m_lw, m_wl, m_ll = err[0], err[1], err[2], err[3]
+        m_w0, m_l0 = jax.lax.stop_gradient(err[4]), jax.lax.stop_gradient(err[5])
+        bt = beta[:, None]
+        # z_w: winner more likely than loser, relative to ε(∅); z_l: the reverse
+        loss_w = -jax.nn.log_sigmoid(bt * ((m_lw - m_l0) - (m_ww - m_w0)))
+        loss_l = -jax.nn.log_sigmoid(bt * ((m_wl - m_w0) - (m_ll - m_l0)))
+        return (loss_w + loss_l).mean(-1)
 
-    def folded_loss(z, params: Params, batches) -> tuple[Array, Array]:
-        """All users in one U-Net call of batch U·2B; returns (Σ_u L_u, L [U])."""
-        z_w, z_l = z
-        x_w, x_l, k_w, n_w, k_l, n_l = batches  # [U, B, ...]
-        u, b = x_w.shape[:2]
-        flat = lambda a: a.reshape((u * b,) + a.shape[2:])
-        x0 = jnp.concatenate([flat(x_w), flat(x_l)])
-        ctx = jnp.concatenate([jnp.repeat(z_w, b, axis=0), jnp.repeat(z_l, b, axis=0)])
-        eps_fn = make_eps_fn(planner, params, ctx, jnp.ones((2 * u * b,), bool), dtype)
-        err = denoising_error(eps_fn, schedule, x0, jnp.concatenate([flat(k_w), flat(k_l)]), jnp.concatenate([flat(n_w), flat(n_l)]), s)
-        per_user = err.reshape(2, u, b).sum(0).mean(-1)
+    def user_loss(params: Params, z_w: Array, z_l: Array, batch, beta: Array | float = cfg.beta) -> Array:
+        """One user: z_w, z_l [d_e], one minibatch (draw_batch) -> scalar loss. params in compute dtype."""
+        one = jax.tree_util.tree_map(lambda a: a[None], batch)
+        return row_losses(params, z_w[None], z_l[None], jnp.reshape(jnp.asarray(beta, jnp.float32), (1,)), one)[0]
+
+    def loss_of_params(a, params: Params, beta: Array, batches, anchors) -> tuple[Array, Array]:
+        """fold: all rows in one U-Net call; returns (Σ_u L_u, L [U]). The gradient of the sum w.r.t. the
+        stacked parameters is exactly the stack of per-row gradients."""
+        z_w, z_l = to_z(a[0], a[1], anchors)
+        per_user = row_losses(params, z_w, z_l, beta, batches)
         return per_user.sum(), per_user
 
     def step(state: AdaptState, params: Params, data: AdaptData, step_keys: Array) -> tuple[AdaptState, Array]:
@@ -219,18 +299,21 @@ def make_adapt(cfg: AdaptConfig, planner: Planner, schedule: Schedule) -> Adapte
         rows = jnp.arange(data.user_ids.shape[0])
         keys = jax.vmap(lambda k: jax.random.fold_in(k, state.step))(step_keys)
         batches = jax.vmap(lambda k, r: draw_batch(k, data.diffused, data.pairs, r))(keys, rows)
+        a = (state.a_w, state.a_l)
         if cfg.batching == "fold":
-            (_, per_user), grads = jax.value_and_grad(folded_loss, has_aux=True)((state.z_w, state.z_l), params, batches)
+            (_, per_user), grads = jax.value_and_grad(loss_of_params, has_aux=True)(a, params, state.beta, batches, data.anchors)
         else:
-            per_user, (g_w, g_l) = jax.vmap(jax.value_and_grad(lambda zw, zl, bt: user_loss(params, zw, zl, bt), argnums=(0, 1)))(
-                state.z_w, state.z_l, batches
-            )
-            grads = (g_w, g_l)
-        direction, opt_state = adam.update(grads, state.opt_state, (state.z_w, state.z_l))
-        z_w, z_l = optax.apply_updates((state.z_w, state.z_l), jax.tree_util.tree_map(lambda d: -state.lr[:, None] * d, direction))
-        if cfg.project:
-            z_w, z_l = jnp.clip(z_w, 0.0, 1.0), jnp.clip(z_l, 0.0, 1.0)
-        return state.replace(step=state.step + 1, z_w=z_w, z_l=z_l, opt_state=opt_state), per_user
+            def one(aw, al, bt, batch):
+                z_w, z_l = to_z(aw[None], al[None], data.anchors)
+                return user_loss(params, z_w[0], z_l[0], batch, bt)
+
+            per_user, grads = jax.vmap(jax.value_and_grad(one, argnums=(0, 1)))(state.a_w, state.a_l, state.beta, batches)
+        direction, opt_state = adam.update(grads, state.opt_state, a)
+        a_w, a_l = optax.apply_updates(a, jax.tree_util.tree_map(lambda d: -state.lr[:, None] * d, direction))
+        if cfg.project and not simplex:
+            a_w, a_l = jnp.clip(a_w, 0.0, 1.0), jnp.clip(a_l, 0.0, 1.0)
+        z_w, z_l = to_z(a_w, a_l, data.anchors)
+        return state.replace(step=state.step + 1, z_w=z_w, z_l=z_l, a_w=a_w, a_l=a_l, opt_state=opt_state), per_user
 
     def adapt_chunk(state: AdaptState, params: Params, data: AdaptData, key: PRNGKey) -> tuple[AdaptState, Metrics]:
         """cfg.chunk_size inversion steps; metrics: adapt/loss [U] averaged over the chunk."""
@@ -239,7 +322,7 @@ def make_adapt(cfg: AdaptConfig, planner: Planner, schedule: Schedule) -> Adapte
         state, losses = jax.lax.scan(lambda st, _: step(st, params, data, step_keys), state, None, length=cfg.chunk_size)
         return state, {"adapt/loss": losses.mean(0)}
 
-    return Adapter(cfg, jax.jit(init), jax.jit(adapt_chunk), user_loss, draw_batch)
+    return Adapter(cfg, jax.jit(init), jax.jit(adapt_chunk), user_loss, draw_batch, d_e)
 
 
 def check_pairs(pairs: WinnerLoser, names: list[str] | None = None) -> None:
@@ -251,20 +334,20 @@ def check_pairs(pairs: WinnerLoser, names: list[str] | None = None) -> None:
         require(False, f"labels: users {who[:5]} have no decided pair (all ties or none)")
 
 
+def check_anchors(cfg: AdaptConfig, anchors: Array | None, d_e: int) -> Array | None:
+    """The simplex space needs anchors [M ≥ 1, d_e] in [0, 1]; the box space takes none."""
+    if cfg.space == "box":
+        require(anchors is None, "adapt: anchors are only used with adapt.space='simplex'")
+        return None
+    require(anchors is not None, "adapt.space='simplex' needs anchors: the dataset episodes' f(τ_full) (adapt.dataset_anchors)")
+    a = jnp.asarray(anchors, jnp.float32)
+    require(a.ndim == 2 and a.shape[0] >= 1 and a.shape[1] == d_e, f"adapt: anchors must be [M, d_e={d_e}], got shape {tuple(a.shape)}")
+    require(bool(jnp.isfinite(a).all()), "adapt: anchors contain NaN or inf")
+    return a
+
+
 # ---------------------------------------------------------------------------------------------
 # Host loop: user chunks within a memory budget, optionally sharded over a device mesh.
-
-
-@dataclasses.dataclass(frozen=True)
-class AdaptPlan:
-    """How adapt_users runs: `chunk.rows_per_call` rows per compiled call (ple_jax.parallel.memory.ChunkPlan),
-    the compiled step-chunk and init programs, and the mesh (None: one device)."""
-
-    chunk: Any  # ChunkPlan
-    run_chunk: Callable
-    init: Callable
-    mesh: Any
-    compile_s: float
 
 
 def _take(tree: Any, idx: np.ndarray) -> Any:
@@ -272,7 +355,7 @@ def _take(tree: Any, idx: np.ndarray) -> Any:
 
 
 @functools.lru_cache(maxsize=32)
-def _sharded_program(adapter: Adapter, mesh, name: str, with_hyper: bool) -> Callable:
+def _sharded_program(adapter: Adapter, mesh, name: str, with_hyper: bool, n_anchors: int | None) -> Callable:
     """jit(shard_map(adapter.init | adapter.adapt_chunk)) over the mesh's row axis; cached, so
     repeated adapt_users calls reuse the compiled program (as jit does for one device)."""
     from jax.sharding import PartitionSpec as P
@@ -282,11 +365,14 @@ def _sharded_program(adapter: Adapter, mesh, name: str, with_hyper: bool) -> Cal
     ax = mesh_axis(mesh)
     hspec = P(ax) if with_hyper else None
     one = jnp.zeros((1,), jnp.int32)
-    state_shape = jax.eval_shape(adapter.init, jax.random.PRNGKey(0), one, RowHyper(one, jnp.zeros((1,)), one) if with_hyper else None)
+    hyper = RowHyper(one, jnp.zeros((1,)), one, jnp.zeros((1,))) if with_hyper else None
+    anchors = None if n_anchors is None else jnp.zeros((n_anchors, adapter.d_e))
+    aspec = None if n_anchors is None else P()
+    state_shape = jax.eval_shape(adapter.init, jax.random.PRNGKey(0), one, hyper, anchors)
     sspec = row_spec(state_shape, ax)
     if name == "init":
-        return jax.jit(jax.shard_map(adapter.init, mesh=mesh, in_specs=(P(), P(ax), hspec), out_specs=sspec))
-    dspec = AdaptData(diffused=P(), pairs=P(ax), user_ids=P(ax), hyper=hspec)
+        return jax.jit(jax.shard_map(adapter.init, mesh=mesh, in_specs=(P(), P(ax), hspec, aspec), out_specs=sspec))
+    dspec = AdaptData(diffused=P(), pairs=P(ax), user_ids=P(ax), hyper=hspec, anchors=aspec)
     return jax.jit(jax.shard_map(adapter.adapt_chunk, mesh=mesh, in_specs=(sspec, P(), dspec, P()), out_specs=(sspec, {"adapt/loss": P(ax)})))
 
 
@@ -294,12 +380,12 @@ class _Runner:
     """Placement and programs for one device (mesh None) or a 1-D mesh over rows (shard_map of the
     same functions: rows split over devices, params / dataset / key replicated)."""
 
-    def __init__(self, adapter: Adapter, mesh, params: Params, diffused: Array, key: PRNGKey):
+    def __init__(self, adapter: Adapter, mesh, params: Params, diffused: Array, key: PRNGKey, anchors: Array | None = None):
         from ple_jax.parallel.sharding import mesh_axis, put
 
         self.adapter, self.mesh = adapter, mesh
         self.axis = None if mesh is None else mesh_axis(mesh)
-        self.params, self.diffused, self.key = put((params, diffused, key), mesh)
+        self.params, self.diffused, self.key, self.anchors = put((params, diffused, key, anchors), mesh)
 
     def rows(self, ids: np.ndarray, pairs: WinnerLoser, hyper: RowHyper | None) -> tuple[Array, WinnerLoser, RowHyper | None]:
         from jax.sharding import PartitionSpec as P
@@ -309,11 +395,12 @@ class _Runner:
         return put((ids, pairs, hyper), self.mesh, None if self.mesh is None else P(self.axis))
 
     def _sharded(self, name: str, with_hyper: bool):
-        return _sharded_program(self.adapter, self.mesh, name, with_hyper)
+        n_anchors = None if self.anchors is None else int(self.anchors.shape[0])
+        return _sharded_program(self.adapter, self.mesh, name, with_hyper, n_anchors)
 
     def start(self, ids: Array, pairs: WinnerLoser, hyper: RowHyper | None) -> tuple[AdaptState, AdaptData]:
         init = self.adapter.init if self.mesh is None else self._sharded("init", hyper is not None)
-        return init(self.key, ids, hyper), AdaptData(self.diffused, pairs, ids, hyper)
+        return init(self.key, ids, hyper, self.anchors), AdaptData(self.diffused, pairs, ids, hyper, self.anchors)
 
     def chunk_program(self, state: AdaptState, data: AdaptData):
         return self.adapter.adapt_chunk if self.mesh is None else self._sharded("chunk", data.hyper is not None)
@@ -340,6 +427,7 @@ def plan_adapt(
     key: PRNGKey,
     *,
     hyper: RowHyper | None = None,
+    anchors: Array | None = None,
     mesh=None,
     max_users_per_call: int | None = None,
     memory_budget_bytes: int | None = None,
@@ -358,7 +446,8 @@ def plan_adapt(
     caps = [c for c in (max_users_per_call, cfg.max_users_per_call) if c is not None]
     budget = memory_budget_bytes or cfg.memory_budget_bytes or device_budget()
     n_dev = 1 if mesh is None else int(mesh.devices.size)
-    runner = _Runner(adapter, mesh, params, diffused, key)
+    anchors = check_anchors(cfg, anchors, adapter.d_e)
+    runner = _Runner(adapter, mesh, params, diffused, key, anchors)
     ids_all = np.asarray(user_ids, np.int32)
     t0 = time.perf_counter()
 
@@ -382,6 +471,7 @@ def adapt_users(
     progress: bool = True,
     *,
     hyper: RowHyper | None = None,
+    anchors: Array | None = None,
     mesh=None,
     memory_budget_bytes: int | None = None,
     plan: AdaptPlan | None = None,
@@ -389,7 +479,8 @@ def adapt_users(
     """Adapt U users (rows) to cfg.n_steps (rounded up to whole chunks); returns the final state and
     the [n_chunks, U] loss history. Users run in calls of `plan.chunk.rows_per_call` rows (see
     plan_adapt; the last call is padded by repeating a row), optionally sharded over `mesh`; results
-    do not depend on the chunking or the mesh. Host loop, not jittable.
+    do not depend on the chunking or the mesh. anchors [M, d_e]: the simplex space's embeddings
+    (`dataset_anchors`; required there, refused in the box space). Host loop, not jittable.
     """
     from ple_jax.parallel.memory import row_chunks
     from ple_jax.parallel.sharding import to_host
@@ -398,10 +489,11 @@ def adapt_users(
     check_pairs(pairs)
     u = int(np.shape(user_ids)[0])
     hyper = default_hyper(cfg, u) if hyper is None else hyper
+    anchors = check_anchors(cfg, anchors, adapter.d_e)
     if plan is None:
-        plan = plan_adapt(adapter, params, diffused, pairs, user_ids, key, hyper=hyper, mesh=mesh,
+        plan = plan_adapt(adapter, params, diffused, pairs, user_ids, key, hyper=hyper, anchors=anchors, mesh=mesh,
                           max_users_per_call=max_users_per_call, memory_budget_bytes=memory_budget_bytes)
-    runner = _Runner(adapter, plan.mesh, params, diffused, key)
+    runner = _Runner(adapter, plan.mesh, params, diffused, key, anchors)
     ids_all = np.asarray(user_ids, np.int32)
     n_chunks = -(-cfg.n_steps // cfg.chunk_size)
     states, history = [], []

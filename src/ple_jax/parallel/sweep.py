@@ -5,12 +5,12 @@ product). Every (point, user) pair becomes a row with its own traced hyper-param
 sweep is one program, compiled once for any grid values, and reuses adapt_users' / sample_users'
 memory-budget chunking and device sharding. Row semantics (tests/scale/test_sweep.py):
 
-* adapt: seed s, lr, prior p of a point give the z of
-  ``adapt_users(make_adapt(cfg.replace(lr=lr, prior=p)), ..., key=fold_in(key, s))``;
+* adapt: seed s, lr, prior p, beta b of a point give the z of
+  ``adapt_users(make_adapt(cfg.replace(lr=lr, prior=p, beta=b)), ..., key=fold_in(key, s))``;
 * sample: seed s, u, v of a point give the plans of
   ``sample_users(..., u=u, v=v, key=fold_in(key, s))``;
 with seed 0 meaning `key` itself (ple_jax.adapt.rng.seed_key). Missing axes default to seed 0 and
-the config's lr / prior / u / v. A plain run and a sweep use the same compiled program.
+the config's lr / prior / beta / u / v. A plain run and a sweep use the same compiled program.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from ple_jax.data.labels import WinnerLoser
 from ple_jax.errors import require
 from ple_jax.types import Array, Params, PRNGKey
 
-ADAPT_AXES = ("seed", "lr", "prior")
+ADAPT_AXES = ("seed", "lr", "prior", "beta")
 SAMPLE_AXES = ("seed", "u", "v")
 
 
@@ -73,7 +73,7 @@ def sweep_adapt(
 ) -> tuple[AdaptState, np.ndarray]:
     """Adapt every user at every grid point -> (state with leading [G, U], loss history [n_chunks, G, U]).
 
-    grid: {'seed': [G] int, 'lr': [G] float, 'prior': [G] names or indices}, any subset.
+    grid: {'seed': [G] int, 'lr': [G] float, 'prior': [G] names or indices, 'beta': [G] float}, any subset.
     adapt_kwargs go to adapt_users (mesh, max_users_per_call, memory_budget_bytes, progress).
     """
     g = _grid_size(grid, ADAPT_AXES, "sweep_adapt")
@@ -83,8 +83,10 @@ def sweep_adapt(
         "seed": np.asarray(grid.get("seed", np.zeros(g)), np.int32),
         "lr": np.asarray(grid.get("lr", np.full(g, float(cfg.lr))), np.float32),
         "prior": prior_index(grid["prior"]) if "prior" in grid else np.full(g, PRIORS.index(cfg.prior), np.int32),
+        "beta": np.asarray(grid.get("beta", np.full(g, float(cfg.beta))), np.float32),
     }
     require(bool((per_point["lr"] > 0).all()), f"sweep_adapt: lr must be > 0, got {per_point['lr']}")
+    require(bool((per_point["beta"] > 0).all()), f"sweep_adapt: beta must be > 0, got {per_point['beta']}")
     hyper = RowHyper(**{k: np.repeat(v, u) for k, v in per_point.items()})  # row = point·U + user
     tile = lambda a: np.tile(np.asarray(a), (g,) + (1,) * (np.ndim(a) - 1))
     tiled = WinnerLoser(*(tile(getattr(pairs, f.name)) for f in dataclasses.fields(WinnerLoser)))
