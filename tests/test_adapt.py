@@ -132,3 +132,125 @@ def test_toy_pretraining_recovers_planted_preference(tiny_model_cfg, tiny_diffus
     null = obs_norm.unnormalize(jax.jit(lambda: sample(null_eps(tr.planner, state.params, 4), tr.schedule, cfg, jax.random.PRNGKey(5), x_cond, 8, 4))())
     frac = float((np.asarray(null[:, -1, 0] - null[:, 0, 0]) > 0).mean())
     assert 0.1 < frac < 0.9  # the unadapted planner mixes both styles
+
+
+# ----- the extension: contrastive objective, simplex space, label-mean baseline --------------------------------
+
+SIMPLEX = CFG.replace(objective="contrastive", space="simplex", lr=0.1, beta=50.0)
+
+
+def test_contrastive_simplex_user_alone_equals_batch_and_fold_equals_vmap(setup, tiny_diffusion_cfg):
+    planner, params, lengths, diffused = setup
+    sched = cosine_schedule(tiny_diffusion_cfg.n_steps)
+    anchors = jax.random.uniform(jax.random.PRNGKey(2), (16, SMALL_MODEL.d_e))
+    pairs = to_winner_loser(random_pairs(6, 8, lengths, 8, seed=5))
+    ids = jnp.arange(40, 46)
+    key = jax.random.PRNGKey(6)
+    fold, hist = adapt_users(make_adapt(SIMPLEX, planner, sched), params, diffused, pairs, ids, key, progress=False, anchors=anchors)
+    vmap, _ = adapt_users(make_adapt(SIMPLEX.replace(batching="vmap"), planner, sched), params, diffused, pairs, ids, key, progress=False,
+                          anchors=anchors)
+    np.testing.assert_allclose(fold.z_w, vmap.z_w, atol=1e-5)
+    np.testing.assert_allclose(fold.z_l, vmap.z_l, atol=1e-5)
+    one = jax.tree_util.tree_map(lambda a: a[3:4], pairs)
+    alone, _ = adapt_users(make_adapt(SIMPLEX, planner, sched), params, diffused, one, ids[3:4], key, progress=False, anchors=anchors)
+    np.testing.assert_allclose(alone.z_w[0], fold.z_w[3], atol=1e-5)
+    # z is the softmax mixture of the anchors: inside their hull, moved away from their mean (where a = 0 starts)
+    np.testing.assert_allclose(fold.z_w, jax.nn.softmax(fold.a_w, -1) @ anchors, atol=1e-6)
+    lo, hi = anchors.min(0), anchors.max(0)
+    assert bool(((fold.z_w >= lo - 1e-6) & (fold.z_w <= hi + 1e-6)).all())
+    assert float(jnp.abs(fold.z_w - anchors.mean(0)).max()) > 1e-3
+    assert fold.a_w.shape == (6, 16) and np.isfinite(hist).all()
+
+
+def test_contrastive_box_loss_is_the_pairwise_logistic_of_denoising_errors(setup, tiny_diffusion_cfg):
+    """user_loss of the contrastive objective equals −log σ(β(d_l − d_w)) − log σ(β(d_w − d_l)) written out by hand."""
+    from ple_jax.diffusion.losses import denoising_error
+
+    planner, params, lengths, diffused = setup
+    sched = cosine_schedule(tiny_diffusion_cfg.n_steps)
+    ad = make_adapt(CFG.replace(objective="contrastive", beta=70.0), planner, sched)
+    pairs = to_winner_loser(random_pairs(1, 8, lengths, 8, seed=7))
+    batch = ad.draw_batch(jax.random.PRNGKey(0), diffused, pairs, 0)
+    z_w, z_l = jax.random.uniform(jax.random.PRNGKey(1), (2, SMALL_MODEL.d_e))
+    x_w, x_l, k, n = batch[0], batch[1], batch[2], batch[3]
+
+    def m(x, z, use):
+        b = x.shape[0]
+        ctx = jnp.broadcast_to(z, (b, z.shape[-1]))
+        return denoising_error(lambda xx, kk: planner.eps(params, xx, kk, ctx, jnp.full((b,), use)), sched, x, k, n, 4)
+
+    zero = jnp.zeros_like(z_w)
+    d = lambda x, z: m(x, z, True) - m(x, zero, False)
+    by_hand = (-jax.nn.log_sigmoid(70.0 * (d(x_l, z_w) - d(x_w, z_w))) - jax.nn.log_sigmoid(70.0 * (d(x_w, z_l) - d(x_l, z_l)))).mean()
+    np.testing.assert_allclose(ad.user_loss(params, z_w, z_l, batch, 70.0), by_hand, rtol=1e-5)
+    # the paper's objective on the same batch is the mean of the two segments' own errors
+    paper = make_adapt(CFG, planner, sched)
+    np.testing.assert_allclose(paper.user_loss(params, z_w, z_l, batch), (m(x_w, z_w, True) + denoising_error(
+        lambda xx, kk: planner.eps(params, xx, kk, jnp.broadcast_to(z_l, (4, 4)), jnp.ones((4,), bool)), sched, x_l, batch[4], batch[5], 4)).mean(),
+        rtol=1e-5)
+
+
+def test_anchors_are_checked(setup, tiny_diffusion_cfg):
+    planner, params, lengths, diffused = setup
+    sched = cosine_schedule(tiny_diffusion_cfg.n_steps)
+    pairs = to_winner_loser(random_pairs(1, 4, lengths, 8, seed=0))
+    run = lambda cfg, anchors: adapt_users(make_adapt(cfg, planner, sched), params, diffused, pairs, jnp.arange(1), jax.random.PRNGKey(0),
+                                           progress=False, anchors=anchors)
+    with pytest.raises(PleInputError, match="needs anchors"):
+        run(SIMPLEX, None)
+    with pytest.raises(PleInputError, match="only used with"):
+        run(CFG, jnp.zeros((3, 4)))
+    with pytest.raises(PleInputError, match=r"anchors must be \[M, d_e=4\]"):
+        run(SIMPLEX, jnp.zeros((3, 5)))
+
+
+@pytest.mark.parametrize("bad", [dict(objective="dpo"), dict(space="sphere"), dict(beta=0.0)])
+def test_bad_extension_config(bad):
+    with pytest.raises(PleInputError, match="adapt"):
+        CFG.replace(**bad).validate()
+
+
+def test_label_mean_ple_is_the_mean_embedding_of_winner_and_loser_episodes():
+    from ple_jax.adapt import label_mean_ple
+
+    anchors = np.arange(12, dtype=np.float32).reshape(6, 2) / 12
+    labs = [PreferenceLabels(*(jnp.asarray(a) for a in ([0, 1, 2], [0, 0, 0], [3, 4, 5], [0, 0, 0])), label=jnp.asarray([1.0, 0.0, 0.5]))]
+    z_w, z_l = label_mean_ple(anchors, to_winner_loser(labs))
+    np.testing.assert_allclose(z_w[0], (anchors[0] + anchors[4]) / 2)  # pair 2 is a tie: left out
+    np.testing.assert_allclose(z_l[0], (anchors[3] + anchors[1]) / 2)
+
+
+def test_contrastive_simplex_finds_the_preferred_style_among_mixed_winners(tiny_model_cfg, tiny_diffusion_cfg):
+    """Four headings (+x, +y, −x, −y); the user's utility is v_x, labels on random pairs of segments: its winners mix
+    +x with ±y (whatever beat a −x segment). The contrastive inversion on the simplex must still plan +x."""
+    from ple_jax.adapt import dataset_anchors
+
+    ep, style = style_episodes(96, 40, 4, seed=2)
+    tr = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, PretrainConfig(n_steps=1200, chunk_size=100, checkpoint_every=1200, batch_size=64, lr=1e-3, ema_start=10**9))
+    state, norm = fit(tr, ep, jax.random.PRNGKey(0), progress=False)
+    data = prepare_data(ep, tiny_model_cfg, norm)
+    rng = np.random.default_rng(4)
+    lens = np.asarray(ep.lengths)
+    e1, e2 = rng.integers(0, 96, (2, 60))
+    s1, s2 = rng.integers(0, lens[e1] - 7), rng.integers(0, lens[e2] - 7)
+    vx = np.round(np.cos(2 * np.pi * style / 4), 6)  # +y and −y tie exactly (0.5: left out)
+    lab = np.where(vx[e1] > vx[e2], 1.0, np.where(vx[e1] < vx[e2], 0.0, 0.5)).astype(np.float32)
+    labs = [PreferenceLabels(*(jnp.asarray(a) for a in (e1, s1, e2, s2)), label=jnp.asarray(lab))]
+    pairs = to_winner_loser(labs)
+    winners = np.asarray(pairs.episode_w)[0][np.asarray(pairs.valid)[0]]
+    assert (style[winners] != 0).mean() > 0.3  # the winners do mix styles
+    anchors = dataset_anchors(tr.planner, state.params, data.context)
+    ad = make_adapt(AdaptConfig(n_steps=300, chunk_size=100, batch_size=16, lr=0.1, objective="contrastive", space="simplex", beta=30.0),
+                    tr.planner, tr.schedule)
+    z, _ = adapt_users(ad, state.params, data.diffused, pairs, jnp.arange(1), jax.random.PRNGKey(3), progress=False, anchors=anchors)
+    mass = np.asarray(jax.nn.softmax(z.a_w[0]))
+    assert mass[style == 0].sum() > 0.9, [mass[style == g].sum() for g in range(4)]  # z_w on the +x episodes' embeddings
+    obs_norm = norm.slice(0, 4)
+    b = 32
+    x_cond = obs_norm.normalize(jnp.zeros((b, 4)))
+    cfg = SampleConfig(n_steps=10, u=0.02, v=1.0)
+    plan = jax.jit(lambda zw, zl: sample(ple_guided_eps(tr.planner, state.params, zw, zl, cfg.u, cfg.v), tr.schedule, cfg, jax.random.PRNGKey(5), x_cond, 8, 4))(
+        jnp.repeat(z.z_w, b, 0), jnp.repeat(z.z_l, b, 0))
+    plan = obs_norm.unnormalize(plan)
+    dx, dy = np.asarray(plan[:, -1, 0] - plan[:, 0, 0]), np.asarray(plan[:, -1, 1] - plan[:, 0, 1])
+    assert ((dx > 0) & (np.abs(dx) > np.abs(dy))).mean() > 0.8, (dx, dy)  # heads +x, not ±y

@@ -113,3 +113,35 @@ def test_encoder_masks_segment_and_pooled_path_is_exact():
     w = keep[..., None].astype(jnp.float32)
     pooled = (tau * w).sum(1) / w.sum(1)
     np.testing.assert_allclose(enc.apply(params, pooled, method=PLEEncoder.from_pooled), z, rtol=1e-5, atol=1e-6)
+
+
+def test_quadratic_encoder_features_lift_products_and_keep_the_pooled_path_exact():
+    from ple_jax.config import ModelConfig
+    from ple_jax.evaluate.synthetic import random_params
+    from ple_jax.models.encoder import lift_features
+    from ple_jax.models.planner import Planner
+
+    x = jnp.arange(6.0).reshape(2, 3)
+    lifted = lift_features(x, "quadratic")
+    assert lifted.shape == (2, 3 + 6)
+    np.testing.assert_allclose(lifted[1], [3, 4, 5, 9, 12, 15, 16, 20, 25])  # x, then x_i x_j for i <= j
+    np.testing.assert_array_equal(lift_features(x, "linear"), x)
+    cfg = ModelConfig(obs_dim=4, act_dim=2, horizon=8, dim=8, dim_mults=(1,), d_e=3, encoder_features="quadratic")
+    assert cfg.context_dim == 6 + 21
+    planner = Planner(cfg)
+    params = random_params(planner, seed=0)
+    assert params["encoder"]["proj"]["kernel"].shape == (27, 3)
+    tau = jax.random.normal(jax.random.PRNGKey(0), (2, 10, 6))
+    keep = jnp.ones((2, 10), bool).at[:, 2:6].set(False)
+    w = keep[..., None].astype(jnp.float32)
+    pooled = (lift_features(tau, "quadratic") * w).sum(1) / w.sum(1)
+    np.testing.assert_allclose(planner.encode(params, tau, keep), planner.encode_pooled(params, pooled), rtol=1e-5, atol=1e-6)
+    # two sequences with the same mean but opposite correlation get different z only with the quadratic lift
+    t = jnp.linspace(0, 2 * jnp.pi, 40, endpoint=False)
+    a = jnp.stack([jnp.cos(t), jnp.sin(t), jnp.sin(t), jnp.cos(t), 0 * t, 0 * t], -1)[None]
+    b = a.at[..., 2].multiply(-1.0)
+    all_steps = jnp.ones((1, 40), bool)
+    assert float(jnp.abs(planner.encode(params, a, all_steps) - planner.encode(params, b, all_steps)).max()) > 1e-3
+    lin = Planner(cfg.replace(encoder_features="linear"))
+    lp = random_params(lin, seed=0)
+    np.testing.assert_allclose(lin.encode(lp, a, all_steps), lin.encode(lp, b, all_steps), atol=1e-6)

@@ -18,6 +18,10 @@ class ModelConfig:
 
     variant: 'states' diffuses [H, S] and reads actions from the inverse-dynamics MLP (Decision
     Diffuser, default); 'joint' diffuses [H, S + A] and takes the plan's first action (Diffuser).
+    encoder_features: what f pools over τ_full's steps. 'linear' (the paper): the normalised
+    [s ‖ a] itself, so z sees only first moments (mean state and action); 'quadratic' (our
+    extension): [s ‖ a] and every product of two of its entries, so z also sees correlations such as
+    v_x·a_y − v_y·a_x (turning sense), which two circles of opposite sense share no first moment of.
     """
 
     obs_dim: int = struct.field(pytree_node=False, default=17)
@@ -30,16 +34,24 @@ class ModelConfig:
     kernel_size: int = struct.field(pytree_node=False, default=5)
     groups: int = struct.field(pytree_node=False, default=8)
     inv_hidden: int = struct.field(pytree_node=False, default=256)
+    encoder_features: Literal["linear", "quadratic"] = struct.field(pytree_node=False, default="linear")
 
     @property
     def transition_dim(self) -> int:
         """D: features diffused per timestep."""
         return self.obs_dim + (self.act_dim if self.variant == "joint" else 0)
 
+    @property
+    def context_dim(self) -> int:
+        """Features f pools per step of τ_full: F = S + A ('linear') or F + F(F+1)/2 ('quadratic')."""
+        f = self.obs_dim + self.act_dim
+        return f + (f * (f + 1) // 2 if self.encoder_features == "quadratic" else 0)
+
     def validate(self) -> "ModelConfig":
         require(self.obs_dim > 0 and self.act_dim > 0, f"model: obs_dim and act_dim must be > 0, got {self.obs_dim}, {self.act_dim}")
         require(self.d_e > 0, f"model.d_e must be > 0, got {self.d_e}")
         require(self.variant in ("states", "joint"), f"model.variant must be 'states' or 'joint', got {self.variant!r}")
+        require(self.encoder_features in ("linear", "quadratic"), f"model.encoder_features must be linear|quadratic, got {self.encoder_features!r}")
         require(self.dim > 0 and self.dim % self.groups == 0, f"model.dim={self.dim} must be a positive multiple of groups={self.groups}")
         require(len(self.dim_mults) >= 1 and all(isinstance(m, int) and m >= 1 for m in self.dim_mults),
                 f"model.dim_mults must be positive integers, got {self.dim_mults}")

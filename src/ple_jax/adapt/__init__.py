@@ -2,6 +2,8 @@
 
 from ple_jax.adapt.inversion import (OBJECTIVES, PRIORS, SPACES, AdaptData, Adapter, AdaptPlan, AdaptState, RowHyper, adapt_users, check_pairs,
                                      dataset_anchors, draw_prior, label_mean_ple, make_adapt, plan_adapt)
+from ple_jax.adapt.select import CVResult, cross_validate, fold_of_pairs, pair_margins
 
 __all__ = ["OBJECTIVES", "PRIORS", "SPACES", "AdaptData", "Adapter", "AdaptPlan", "AdaptState", "RowHyper", "adapt_users", "check_pairs",
-           "dataset_anchors", "draw_prior", "label_mean_ple", "make_adapt", "plan_adapt"]
+           "dataset_anchors", "draw_prior", "label_mean_ple", "make_adapt", "plan_adapt", "CVResult", "cross_validate", "fold_of_pairs",
+           "pair_margins"]

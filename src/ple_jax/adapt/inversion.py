@@ -69,6 +69,7 @@ PRIORS = ("uniform", "gaussian", "fixed")
 
 
 SPACES = ("box", "simplex")
+ROW_AXES = ("seed", "lr", "prior", "beta")  # RowHyper's fields: what a sweep or a cross-validation grid may vary
 OBJECTIVES = ("paper", "contrastive")
 
 
@@ -127,6 +128,19 @@ def draw_prior(key: PRNGKey, prior: str, shape: tuple[int, ...]) -> Array:
     return prior_from_bits(rng.bits(key, math.prod(shape)), prior).reshape(shape)
 
 
+def prior_index(values) -> np.ndarray:
+    """Prior names or indices -> int32 indices into PRIORS."""
+    out = []
+    for p in np.asarray(values).tolist():
+        if isinstance(p, str):
+            require(p in PRIORS, f"prior must be one of {PRIORS}, got {p!r}")
+            out.append(PRIORS.index(p))
+        else:
+            require(0 <= int(p) < len(PRIORS), f"prior index must be in [0, {len(PRIORS)}), got {p}")
+            out.append(int(p))
+    return np.asarray(out, np.int32)
+
+
 def default_hyper(cfg: AdaptConfig, n: int) -> RowHyper:
     """Rows of a plain run: seed 0, cfg.lr, cfg.prior, cfg.beta (host arrays [n])."""
     return RowHyper(seed=np.zeros(n, np.int32), lr=np.full(n, float(cfg.lr), np.float32), prior=np.full(n, PRIORS.index(cfg.prior), np.int32),
@@ -136,7 +150,7 @@ def default_hyper(cfg: AdaptConfig, n: int) -> RowHyper:
 def dataset_anchors(planner: Planner, params: Params, context) -> Array:
     """f(τ_full) of every dataset episode, [E, d_e]: the simplex space's anchors. context: the
     ContextTable of the normalised dataset (PretrainData.context)."""
-    return planner.encode_pooled(params, episode_means(context))
+    return jax.jit(planner.encode_pooled)(params, episode_means(context))
 
 
 def label_mean_ple(anchors: Array, pairs: WinnerLoser) -> tuple[np.ndarray, np.ndarray]:
@@ -182,14 +196,20 @@ def make_eps_fn(planner: Planner, params: Params, ctx: Array, use: Array, dtype)
 class Adapter:
     """init(key, user_ids [U], hyper=None, anchors=None) -> AdaptState; adapt_chunk(state, params, data, key) ->
     (state, {'adapt/loss': [U]}) runs cfg.chunk_size steps; user_loss(params, z_w, z_l, batch);
-    draw_batch(key, diffused, pairs, row) -> one row's minibatch (what user_loss takes); d_e."""
+    draw_batch(key, diffused, pairs, row) -> one row's minibatch (what user_loss takes); the frozen planner
+    and its schedule (not part of equality: the programs are)."""
 
     cfg: AdaptConfig
     init: Callable[..., AdaptState]
     adapt_chunk: Callable[[AdaptState, Params, AdaptData, PRNGKey], tuple[AdaptState, Metrics]]
     user_loss: Callable[..., Array]
     draw_batch: Callable[..., tuple]
-    d_e: int
+    planner: Planner = dataclasses.field(compare=False)
+    schedule: Schedule = dataclasses.field(compare=False)
+
+    @property
+    def d_e(self) -> int:
+        return self.planner.cfg.d_e
 
 
 def paired_loss(adapter: Adapter, params: Params, diffused: Array, pairs: WinnerLoser, z_w: Array, z_l: Array, key: PRNGKey,
@@ -322,7 +342,7 @@ def make_adapt(cfg: AdaptConfig, planner: Planner, schedule: Schedule) -> Adapte
         state, losses = jax.lax.scan(lambda st, _: step(st, params, data, step_keys), state, None, length=cfg.chunk_size)
         return state, {"adapt/loss": losses.mean(0)}
 
-    return Adapter(cfg, jax.jit(init), jax.jit(adapt_chunk), user_loss, draw_batch, d_e)
+    return Adapter(cfg, jax.jit(init), jax.jit(adapt_chunk), user_loss, draw_batch, planner, schedule)
 
 
 def check_pairs(pairs: WinnerLoser, names: list[str] | None = None) -> None:

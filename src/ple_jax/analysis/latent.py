@@ -22,6 +22,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from ple_jax.adapt.inversion import dataset_anchors
 from ple_jax.data.episodes import episode_means
 from ple_jax.errors import require
 from ple_jax.models.encoder import calibrate_encoder
@@ -30,7 +31,7 @@ from ple_jax.types import Array, Params
 
 def episode_embeddings(planner, params: Params, prepared) -> Array:
     """f(τ_full) of each whole episode -> z [E, d_e] (the encoder of `params`; prepared: pretrain.PretrainData)."""
-    return jax.jit(planner.encode_pooled)(params, episode_means(prepared.context))
+    return dataset_anchors(planner, params, prepared.context)
 
 
 def initial_encoder(planner, prepared, key) -> Params:

@@ -4,7 +4,7 @@ circles clockwise and anticlockwise — so trajectories differ in heading, speed
 
 Controller (velocity tracking, action in [−1, 1]):  a = clip(K (v_ref − v), −1, 1), where v_ref has the
 family's speed and, for circles, the current heading turned by ω·dt (heading h₀ while at rest).
-Users prefer a heading, speed or turning sense — properties of the motion, not a reward.
+Users prefer a heading or a speed — properties of the motion, not a reward.
 """
 
 from __future__ import annotations
@@ -28,12 +28,15 @@ FAMILIES = {
 }
 GAIN = 3.0
 FEATURES = ("eastward", "northward", "speed", "anticlockwise turning")
+# Users whose criterion the unadapted planner does not already meet (it heads west slowly from rest), chosen from
+# the reach of z (each family's mean z executed, before any adapted planner ran on "southbound" or "speedster"):
+# README, "The demo's users". Not here: "head west" and "move slowly" (met by ε(∅) already) and "turn
+# anticlockwise" (no z makes this planner circle from rest).
 USERS = {
     "eastbound": ((1.0, 0.0, 0.0, 0.0), "head east"),
-    "westbound": ((-1.0, 0.0, 0.0, 0.0), "head west"),
     "northbound": ((0.0, 1.0, 0.0, 0.0), "head north"),
-    "dawdler": ((0.0, 0.0, -1.0, 0.0), "move slowly"),
-    "spinner": ((0.0, 0.0, 0.0, 1.0), "turn anticlockwise"),
+    "southbound": ((0.0, -1.0, 0.0, 0.0), "head south"),
+    "speedster": ((0.0, 0.0, 1.0, 0.0), "move fast"),
 }
 
 

@@ -2,34 +2,51 @@
 
 Tasks: 'pointmass' (default; demo/pointmass.py) and 'halfcheetah-gaits' (demo/gaits.py).
 dataset (controller family rolled out in MJX, cached HDF5) → pretrain (pretrain/) → simulated users label query pairs
-(data/teacher.py, data/users.py) → adapt every user in one call (adapt/) → receding-horizon rollouts
-of unadapted and adapted planners in MJX (evaluate/) → table, results JSON and plot under out_dir.
+(data/teacher.py, data/users.py) → adapt every user in one call per method (adapt/) → receding-horizon rollouts in MJX
+(evaluate/) → table, results JSON and plot under out_dir.
+
+Arms, each rolled out from the same `eval_starts` start states with the same `eval_draws` sampling-noise streams
+(common random numbers: arm differences are paired):
+    unadapted    ε(∅), the pretrained planner with no user information
+    paper        PLE from the paper's inversion objective in the box [0, 1]^{d_e} (`paper_adapt`, the reference)
+    label-mean   z_w, z_l = the mean f(τ_full) of the winners' / losers' episodes (no inversion; a baseline)
+    adapted      PLE from the contrastive objective on the simplex of dataset embeddings (`adapt`, our extension), its β and
+                 loser weight u chosen per run by cross-validated held-out label accuracy (`select_*`; adapt/select.py)
+    oracle       z = the mean f(τ_full) of the controller family the user's utility rates highest (the reach of z)
+`se_diff` is the s.e. of the paired difference adapted − unadapted over the eval_starts × eval_draws rows. The
+paper arm keeps the paper's u (`sample.u`); label-mean and adapted use the selected u.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-from typing import Literal
 import time
 from pathlib import Path
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ple_jax import checkpoint as ckpt
-from ple_jax.adapt import adapt_users, make_adapt
-from ple_jax.config import AdaptConfig, DiffusionConfig, ModelConfig, PretrainConfig, SampleConfig, to_dict
+from ple_jax.adapt import adapt_users, cross_validate, dataset_anchors, label_mean_ple, make_adapt
+from ple_jax.config import AdaptConfig, DiffusionConfig, ModelConfig, PretrainConfig, SampleConfig
 from ple_jax.data.labels import save_labels, to_winner_loser
 from ple_jax.data.teacher import sample_query_pairs
 from ple_jax.data.users import label_pairs, per_user_labels, utility
 from ple_jax.demo import common, gaits, pointmass
-from ple_jax.evaluate import make_rollout, ple_plan_fn, unadapted_weights
+from ple_jax.evaluate import PLEState, diffusion_agent, make_evaluate, ple_eps_builder
 from ple_jax.pretrain import fit, make_pretrain, prepare_data
 
 
 TASKS = {t.name: t for t in (pointmass.TASK, gaits.TASK)}
+ARMS = ("unadapted", "paper", "label-mean", "adapted", "oracle")
+# the paper's inversion, as the demo has always run it: the reference arm
+PAPER_ADAPT = AdaptConfig(n_steps=300, batch_size=16, chunk_size=100, lr=2e-2)
+# our extension: contrastive objective, z on the simplex of the dataset's embeddings (β chosen on held-out labels:
+# experiments/results/efficacy/README.md)
+CONTRASTIVE_ADAPT = AdaptConfig(n_steps=300, batch_size=16, chunk_size=100, lr=0.1, objective="contrastive", space="simplex", beta=100.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +54,7 @@ class DemoConfig:
     """Everything `make demo` runs; defaults finish in a few minutes on 2 CPU cores.
 
     task 'halfcheetah-gaits' is the harder, slower alternative; its measured outcome is in the README.
+    eval_starts × eval_draws episodes per user and arm (paired across arms).
     """
 
     out_dir: str = "runs/demo"
@@ -46,14 +64,21 @@ class DemoConfig:
     episode_length: int = 60
     n_queries: int = 40
     temperature: float = 0.1
-    eval_episodes: int = 4
+    eval_starts: int = 16
+    eval_draws: int = 2
     eval_steps: int = 40
     replan_every: int = 2
     model: ModelConfig = ModelConfig(obs_dim=4, act_dim=2, horizon=8, dim=32, dim_mults=(1, 2), d_e=8)
     diffusion: DiffusionConfig = DiffusionConfig(n_steps=20)
     pretrain: PretrainConfig = PretrainConfig(n_steps=2000, batch_size=64, chunk_size=100, checkpoint_every=500, lr=1e-3, ema_start=500)
-    adapt: AdaptConfig = AdaptConfig(n_steps=300, batch_size=16, chunk_size=100, lr=2e-2)
+    adapt: AdaptConfig = CONTRASTIVE_ADAPT
+    paper_adapt: AdaptConfig = PAPER_ADAPT
     sample: SampleConfig = SampleConfig(n_steps=10, u=0.02, v=1.0)
+    # held-out selection of the adapted arm's β and u (cross-validation over each user's labels); off: adapt.beta, select_u[0]
+    select: bool = True
+    select_beta: tuple[float, ...] = (30.0, 100.0, 300.0)
+    select_u: tuple[float, ...] = (0.02, 0.1, 0.5)
+    select_folds: int = 3
     progress: bool = True
 
 
@@ -67,9 +92,42 @@ HALFCHEETAH = DemoConfig(
     model=ModelConfig(obs_dim=17, act_dim=6, horizon=16, dim=32, dim_mults=(1, 2, 4), d_e=8, variant="joint"),
     diffusion=DiffusionConfig(n_steps=50),
     pretrain=PretrainConfig(n_steps=3000, batch_size=64, chunk_size=100, checkpoint_every=500, lr=1e-3, ema_start=500),
-    adapt=AdaptConfig(n_steps=400, batch_size=16, chunk_size=100, lr=3e-2),
+    adapt=CONTRASTIVE_ADAPT.replace(n_steps=400),
+    paper_adapt=PAPER_ADAPT.replace(n_steps=400, lr=3e-2),
     sample=SampleConfig(n_steps=10, u=0.02, v=1.5),
 )
+
+
+def oracle_ple(task, anchors: np.ndarray, family: np.ndarray, episode_utility: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """Per user, the mean embedding of the family whose episodes it rates highest on average.
+    anchors [E, d_e], family [E], episode_utility [U, E] -> z [U, d_e], family names [U]."""
+    fams = np.unique(family)
+    fam_u = np.stack([[episode_utility[i][family == g].mean() for g in fams] for i in range(episode_utility.shape[0])])
+    best = fams[fam_u.argmax(1)]
+    z = np.stack([anchors[family == g].mean(0) for g in best])
+    return z.astype(np.float32), [list(task.families)[g] for g in best]
+
+
+def select_adapted(cfg: DemoConfig, trainer, params, diffused, pairs, ids, key, anchors, log) -> dict:
+    """β and u of the adapted arm by cross_validate's held-out label accuracy (log-likelihood breaks ties), over
+    every user's labels; {'beta', 'u', 'table' (every candidate's held-out scores), 'seconds'}."""
+    if not cfg.select:
+        return {"beta": float(cfg.adapt.beta), "u": float(cfg.select_u[0]), "table": [], "seconds": 0.0}
+    t0 = time.time()
+    log(f"choosing the adapted arm's β ∈ {list(cfg.select_beta)} and u ∈ {list(cfg.select_u)} on held-out labels ({cfg.select_folds}-fold)")
+    adapter = make_adapt(cfg.adapt, trainer.planner, trainer.schedule)
+    res = cross_validate(adapter, params, diffused, pairs, ids, key, grid={"beta": list(cfg.select_beta)}, u_values=cfg.select_u,
+                         n_folds=cfg.select_folds, anchors=anchors if cfg.adapt.space == "simplex" else None, progress=cfg.progress)
+    best = res.best()
+    log(f"held out: β = {best['beta']:g}, u = {best['u']:g} (accuracy {best['heldout_accuracy']:.3f})")
+    return {"beta": best["beta"], "u": best["u"], "table": res.table(), "seconds": time.time() - t0}
+
+
+def paired_summary(arm: np.ndarray, base: np.ndarray) -> tuple[float, float, float]:
+    """Per-row utilities of an arm and the unadapted arm [n] -> (mean, s.e. of the mean, s.e. of the paired difference)."""
+    n = len(arm)
+    se = lambda x: float(np.std(x, ddof=1) / np.sqrt(n)) if n > 1 else 0.0
+    return float(arm.mean()), se(arm), se(arm - base)
 
 
 def run_demo(cfg: DemoConfig) -> dict:
@@ -84,83 +142,107 @@ def run_demo(cfg: DemoConfig) -> dict:
         if cfg.progress:
             print(f"[{time.time() - t0:6.1f}s] {msg}", flush=True)
 
+    def lap(name):
+        timings[name] = time.time() - t0 - sum(timings.values())
+
     task = TASKS[cfg.task]
     log(f"{task.name} dataset ({len(task.families)} controller families on MJX, cached)")
     episodes, family = common.load_or_generate(task, out / "cache", cfg.seed, cfg.episodes_per_family, cfg.episode_length)
-    timings["dataset_s"] = time.time() - t0
+    lap("dataset_s")
 
     log(f"pretraining on {episodes.num_episodes} episodes × {episodes.max_length} steps")
     trainer = make_pretrain(cfg.model, cfg.diffusion, cfg.pretrain)
     state, norm = fit(trainer, episodes, k_pre, run_dir=out / "pretrain", dataset_name=task.name, progress=cfg.progress)
     params = state.ema_params
-    timings["pretrain_s"] = time.time() - t0 - sum(timings.values())
+    lap("pretrain_s")
 
     names, users = common.make_users(task, cfg.temperature)
+    u_n = len(names)
     h = cfg.model.horizon
     features = common.feature_scaler(task, episodes, h)
     pairs = sample_query_pairs(k_pairs, episodes.lengths, cfg.n_queries, h)
     labels = label_pairs(k_label, users, episodes.observations, episodes.actions, pairs, h, features)
     per_user = per_user_labels(pairs, labels)
     save_labels(out / "labels.json", dict(zip(names, per_user)), h)
-    log(f"{len(names)} simulated users labelled {cfg.n_queries} query pairs each → {out / 'labels.json'}")
+    log(f"{u_n} simulated users labelled {cfg.n_queries} query pairs each → {out / 'labels.json'}")
 
     data = prepare_data(episodes, cfg.model, norm)
-    adapter = make_adapt(cfg.adapt, trainer.planner, trainer.schedule)
-    z, history = adapt_users(adapter, params, data.diffused, to_winner_loser(per_user), jnp.arange(len(names)), k_adapt, progress=cfg.progress)
-    timings["adapt_s"] = time.time() - t0 - sum(timings.values())
+    anchors = dataset_anchors(trainer.planner, params, data.context)
+    wl = to_winner_loser(per_user)
+    ids = jnp.arange(u_n)
+    selection = select_adapted(cfg, trainer, params, data.diffused, wl, ids, k_adapt, anchors, log)
+    adapted_cfg = cfg.adapt.replace(beta=selection["beta"])
+    ple = {}
+    for arm, acfg in (("paper", cfg.paper_adapt), ("adapted", adapted_cfg)):
+        adapter = make_adapt(acfg, trainer.planner, trainer.schedule)
+        z, history = adapt_users(adapter, params, data.diffused, wl, ids, k_adapt, progress=cfg.progress,
+                                 anchors=anchors if acfg.space == "simplex" else None)
+        ple[arm] = (np.asarray(z.z_w), np.asarray(z.z_l), history[-1])
+    ple["label-mean"] = (*label_mean_ple(anchors, wl), None)
+    phi_episodes = features(episodes.observations, episodes.actions)  # whole episodes [E, F]
+    episode_utility = np.asarray(jax.vmap(lambda usr: utility(usr, phi_episodes))(users))  # [U, E]
+    z_oracle, oracle_family = oracle_ple(task, np.asarray(anchors), family, episode_utility)
+    lap("adapt_s")
 
-    log(f"rollouts: {len(names)} users × {cfg.eval_episodes} episodes × {cfg.eval_steps} steps, adapted and unadapted")
+    per = cfg.eval_starts * cfg.eval_draws
+    log(f"rollouts: {len(ARMS)} arms × {u_n} users × {per} episodes × {cfg.eval_steps} steps, paired")
+    z_w = {"unadapted": z_oracle, "oracle": z_oracle, **{a: ple[a][0] for a in ple}}
+    z_l = {"unadapted": z_oracle, "oracle": z_oracle, **{a: ple[a][1] for a in ple}}
+    u = {"unadapted": 0.0, "oracle": 0.0, "paper": cfg.sample.u, "label-mean": selection["u"], "adapted": selection["u"]}
+    v = {a: (-1.0 if a == "unadapted" else cfg.sample.v) for a in ARMS}  # u = 0, v = −1: ε̂ = ε(∅)
+    states = PLEState(
+        jnp.asarray(np.concatenate([z_w[a] for a in ARMS]), jnp.float32),
+        jnp.asarray(np.concatenate([z_l[a] for a in ARMS]), jnp.float32),
+        jnp.asarray(np.repeat([u[a] for a in ARMS], u_n), jnp.float32),
+        jnp.asarray(np.repeat([v[a] for a in ARMS], u_n), jnp.float32),
+    )  # rows: arm · U + user
     env = task.make_env()
-    u_n, e_n = len(names), cfg.eval_episodes
-    rows = 2 * u_n * e_n  # [unadapted | adapted] × users × episodes
-    z_w = jnp.tile(jnp.repeat(z.z_w, e_n, 0), (2, 1))
-    z_l = jnp.tile(jnp.repeat(z.z_l, e_n, 0), (2, 1))
-    u0, v0 = unadapted_weights(u_n * e_n)
-    u = jnp.concatenate([u0, jnp.full((u_n * e_n,), cfg.sample.u)])
-    v = jnp.concatenate([v0, jnp.full((u_n * e_n,), cfg.sample.v)])
-    reset_keys = jnp.tile(jax.random.split(k_eval, e_n), (2 * u_n, 1))  # same starts for both arms
-    rollout = make_rollout(env, trainer.planner, norm, cfg.eval_steps, cfg.replan_every)
-    plan_fn = lambda p: ple_plan_fn(trainer.planner, p, trainer.schedule, cfg.sample, z_w, z_l, u, v, clip=norm.bounded)
-    result = jax.jit(lambda p, k, r: rollout(plan_fn(p), p, k, r))(params, k_eval, reset_keys)
-    timings["rollout_s"] = time.time() - t0 - sum(timings.values())
+    agent = diffusion_agent(trainer.planner, params, trainer.schedule, cfg.sample, norm, ple_eps_builder(trainer.planner),
+                            replan_every=cfg.replan_every)
+    reset_keys = jnp.repeat(jax.random.split(jax.random.fold_in(k_eval, 0), cfg.eval_starts), cfg.eval_draws, axis=0)  # [per]
+    row_keys = jax.random.split(jax.random.fold_in(k_eval, 1), per)  # one noise stream per (start, draw), shared by all rows
+    keys = jnp.broadcast_to(row_keys, (len(ARMS) * u_n,) + row_keys.shape)
+    tr = jax.jit(make_evaluate(env, cfg.eval_steps))(agent, states, keys, reset_keys)
+    lap("rollout_s")
 
-    phi = features(jnp.swapaxes(result.obs, 0, 1), jnp.swapaxes(result.actions, 0, 1))  # [rows, F]
-    util = jax.vmap(utility)(jax.tree_util.tree_map(lambda x: jnp.tile(jnp.repeat(x, e_n, 0), (2,) + (1,) * (x.ndim - 1)), users), phi)
-    util = np.asarray(util).reshape(2, u_n, e_n)
-    raw = np.asarray(task.raw_features(jnp.swapaxes(result.obs, 0, 1), jnp.swapaxes(result.actions, 0, 1))).reshape(2, u_n, e_n, -1)
-    returns = np.asarray(result.rewards.sum(0)).reshape(2, u_n, e_n)
+    phi = features(tr.obs, tr.actions)  # [arms·U, per, F]
+    row_users = jax.tree_util.tree_map(lambda x: jnp.tile(x, (len(ARMS),) + (1,) * (x.ndim - 1)), users)
+    util = np.asarray(jax.vmap(utility)(row_users, phi)).reshape(len(ARMS), u_n, per)
+    raw = np.asarray(task.raw_features(tr.obs, tr.actions)).reshape(len(ARMS), u_n, per, -1)
     table = []
     for i, name in enumerate(names):
-        se = lambda x: float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else 0.0
-        table.append(
-            {
-                "user": name,
-                "criterion": task.users[name][1],
-                "unadapted": float(util[0, i].mean()),
-                "unadapted_se": se(util[0, i]),
-                "adapted": float(util[1, i].mean()),
-                "adapted_se": se(util[1, i]),
-                "adapted_ahead": bool(util[1, i].mean() > util[0, i].mean()),
-                "unadapted_features": dict(zip(task.features, raw[0, i].mean(0).tolist())),
-                "adapted_features": dict(zip(task.features, raw[1, i].mean(0).tolist())),
-                "unadapted_return": float(returns[0, i].mean()),
-                "adapted_return": float(returns[1, i].mean()),
-            }
-        )
+        base = util[ARMS.index("unadapted"), i]
+        row = {"user": name, "criterion": task.users[name][1], "oracle_family": oracle_family[i]}
+        for a_i, arm in enumerate(ARMS):
+            mean, se, se_d = paired_summary(util[a_i, i], base)
+            key_ = arm.replace("-", "_")
+            row[key_], row[f"{key_}_se"] = mean, se
+            if arm != "unadapted":
+                row[f"{key_}_se_diff"] = se_d
+            row[f"{key_}_features"] = dict(zip(task.features, raw[a_i, i].mean(0).tolist()))
+        row["se_diff"] = row["adapted_se_diff"]
+        gain, gap = row["adapted"] - row["unadapted"], row["oracle"] - row["unadapted"]
+        row["adapted_gain_in_se"] = gain / max(row["se_diff"], 1e-12)
+        row["gap_closed"] = gain / gap if gap > 0 else float("nan")
+        row["adapted_ahead"] = bool(gain > 0)
+        table.append(row)
     timings["total_s"] = time.time() - t0
     results = {
-        "format": "ple_jax.demo/1",
+        "format": "ple_jax.demo/2",
         "task": task.name,
+        "arms": list(ARMS),
         "users_ahead": int(sum(r["adapted_ahead"] for r in table)),
+        "users_ahead_3se": int(sum(r["adapted_gain_in_se"] >= 3 for r in table)),
         "num_users": u_n,
+        "episodes_per_arm": per,
         "table": table,
-        "adapt_final_loss": history[-1].tolist(),
-        "nan_actions": int(np.asarray(result.nan_actions).sum()),
+        "adapt_final_loss": {a: ple[a][2].tolist() for a in ("paper", "adapted")},
+        "selection": selection,
+        "nan_actions": int(np.asarray(tr.nan_actions).sum()),
         "timings": timings,
         "device": str(jax.devices()[0]),
         "config": json.loads(json.dumps(dataclasses.asdict(cfg), default=str)),
-        "z_w": np.asarray(z.z_w).tolist(),
-        "z_l": np.asarray(z.z_l).tolist(),
+        "z": {a: {"z_w": np.asarray(z_w[a]).tolist(), "z_l": np.asarray(z_l[a]).tolist()} for a in ARMS if a != "unadapted"},
     }
     ckpt.write_json_atomic(out / "results.json", results)
     plot(results, out / "demo.png")
@@ -168,18 +250,19 @@ def run_demo(cfg: DemoConfig) -> dict:
 
 
 def format_table(results: dict) -> str:
-    lines = [
-        f"{'user':<12} {'criterion':<30} {'unadapted':>16} {'adapted':>16}  ahead",
-        "-" * 84,
-    ]
+    arms = results["arms"]
+    lines = [f"{'user':<12} {'criterion':<20} " + " ".join(f"{a:>14}" for a in arms) + "   gain/s.e.  gap closed", "-" * (36 + 15 * len(arms) + 24)]
     for r in results["table"]:
-        lines.append(
-            f"{r['user']:<12} {r['criterion']:<30} {r['unadapted']:>8.2f} ± {r['unadapted_se']:<5.2f} {r['adapted']:>8.2f} ± {r['adapted_se']:<5.2f}  {'yes' if r['adapted_ahead'] else 'no'}"
-        )
-    lines.append("-" * 84)
-    lines.append(f"adapted planner ahead for {results['users_ahead']}/{results['num_users']} users "
-                 f"(each user's own utility, standardised features; mean ± s.e. over episodes)")
+        cells = " ".join(f"{r[a.replace('-', '_')]:>7.2f} ± {r[a.replace('-', '_') + '_se']:<4.2f}" for a in arms)
+        lines.append(f"{r['user']:<12} {r['criterion']:<20} {cells}   {r['adapted_gain_in_se']:>8.1f}  {r['gap_closed']:>9.0%}")
+    lines.append("-" * (36 + 15 * len(arms) + 24))
+    lines.append(f"adapted ahead of unadapted for {results['users_ahead']}/{results['num_users']} users, by ≥ 3 s.e. of the paired difference "
+                 f"for {results['users_ahead_3se']}/{results['num_users']} (each user's own utility, standardised features; mean ± s.e. over "
+                 f"{results['episodes_per_arm']} paired episodes)")
     return "\n".join(lines)
+
+
+COLORS = {"unadapted": "#999", "paper": "#c84", "label-mean": "#88b", "adapted": "#2a7", "oracle": "#333"}
 
 
 def plot(results: dict, path: Path) -> None:
@@ -188,16 +271,19 @@ def plot(results: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    t = results["table"]
+    t, arms = results["table"], results["arms"]
     x = np.arange(len(t))
-    fig, ax = plt.subplots(figsize=(7, 3.6))
-    ax.bar(x - 0.2, [r["unadapted"] for r in t], 0.4, yerr=[r["unadapted_se"] for r in t], label="unadapted (ε(∅))", color="#999")
-    ax.bar(x + 0.2, [r["adapted"] for r in t], 0.4, yerr=[r["adapted_se"] for r in t], label="adapted PLE", color="#2a7")
+    w = 0.8 / len(arms)
+    fig, ax = plt.subplots(figsize=(8, 3.8))
+    for j, a in enumerate(arms):
+        k = a.replace("-", "_")
+        ax.bar(x + (j - (len(arms) - 1) / 2) * w, [r[k] for r in t], w, yerr=[r[k + "_se"] for r in t], label=a, color=COLORS.get(a, None))
     ax.set_xticks(x, [f"{r['user']}\n{r['criterion']}" for r in t], fontsize=7)
     ax.set_ylabel("user's own utility (std. units)")
     ax.axhline(0, color="k", lw=0.5)
-    ax.legend(fontsize=8)
-    ax.set_title(f"{results['task']}: adapted ahead for {results['users_ahead']}/{results['num_users']} users", fontsize=9)
+    ax.legend(fontsize=7, ncol=len(arms))
+    ax.set_title(f"{results['task']}: adapted ≥ 3 s.e. ahead of unadapted for {results['users_ahead_3se']}/{results['num_users']} users "
+                 f"({results['episodes_per_arm']} paired episodes per arm)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -17,9 +17,19 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import flax.linen as nn
 
 from ple_jax.types import Array
+
+
+def lift_features(x: Array, kind: str) -> Array:
+    """Per-step features f pools: x [..., F] -> [..., F] ('linear', the paper) or [..., F + F(F+1)/2]
+    ('quadratic': x and x_i·x_j for i ≤ j; ModelConfig.encoder_features)."""
+    if kind == "linear":
+        return x
+    i, j = np.triu_indices(x.shape[-1])
+    return jnp.concatenate([x, x[..., i] * x[..., j]], axis=-1)
 
 
 class PLEEncoder(nn.Module):

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 
 from ple_jax.config import ModelConfig
-from ple_jax.models.encoder import PLEEncoder
+from ple_jax.models.encoder import PLEEncoder, lift_features
 from ple_jax.models.inverse_dynamics import InverseDynamics
 from ple_jax.models.unet import TemporalUnet
 from ple_jax.types import Array, Params, PRNGKey
@@ -26,7 +26,7 @@ class Planner:
 
     @property
     def encoder(self) -> PLEEncoder:
-        return PLEEncoder(self.cfg.d_e, self.cfg.obs_dim + self.cfg.act_dim)
+        return PLEEncoder(self.cfg.d_e, self.cfg.context_dim)
 
     @property
     def inverse_dynamics(self) -> InverseDynamics:
@@ -43,7 +43,7 @@ class Planner:
         ctx = jnp.zeros((1, cfg.d_e))
         params = {
             "unet": self.unet.init(k_u, x, jnp.zeros((1,), jnp.int32), ctx, jnp.ones((1,), bool))["params"],
-            "encoder": self.encoder.init(k_e, jnp.zeros((1, 2, cfg.obs_dim + cfg.act_dim)), jnp.ones((1, 2), bool))["params"],
+            "encoder": self.encoder.init(k_e, jnp.zeros((1, 2, cfg.context_dim)), jnp.ones((1, 2), bool))["params"],
         }
         if cfg.variant == "states":
             s = jnp.zeros((1, cfg.obs_dim))
@@ -55,11 +55,11 @@ class Planner:
         return self.unet.apply({"params": params["unet"]}, x, k, context, use_context)
 
     def encode(self, params: Params, tau_full: Array, keep: Array) -> Array:
-        """τ_full [B, L, S+A], keep [B, L] -> z [B, d_e]."""
-        return self.encoder.apply({"params": params["encoder"]}, tau_full, keep)
+        """τ_full [B, L, S+A] (normalised), keep [B, L] -> z [B, d_e]."""
+        return self.encoder.apply({"params": params["encoder"]}, lift_features(tau_full, self.cfg.encoder_features), keep)
 
     def encode_pooled(self, params: Params, pooled: Array) -> Array:
-        """pooled τ_full features [B, S+A] -> z [B, d_e]."""
+        """pooled τ_full features [B, context_dim] (the mean of lift_features over the kept steps) -> z [B, d_e]."""
         return self.encoder.apply({"params": params["encoder"]}, pooled, method=PLEEncoder.from_pooled)
 
     def actions(self, params: Params, plan: Array) -> Array:

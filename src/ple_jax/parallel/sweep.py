@@ -22,12 +22,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ple_jax.adapt.inversion import PRIORS, Adapter, AdaptState, RowHyper, adapt_users
+from ple_jax.adapt.inversion import PRIORS, ROW_AXES, Adapter, AdaptState, RowHyper, adapt_users, prior_index
 from ple_jax.data.labels import WinnerLoser
 from ple_jax.errors import require
 from ple_jax.types import Array, Params, PRNGKey
 
-ADAPT_AXES = ("seed", "lr", "prior", "beta")
+ADAPT_AXES = ROW_AXES
 SAMPLE_AXES = ("seed", "u", "v")
 
 
@@ -46,19 +46,6 @@ def _grid_size(grid: dict, allowed: tuple[str, ...], what: str) -> int:
     g = next(iter(sizes.values()))
     require(all(s == g for s in sizes.values()) and len(g) == 1, f"{what}: grid values must be 1-D arrays of one length, got shapes {sizes}")
     return int(g[0])
-
-
-def prior_index(values) -> np.ndarray:
-    """Prior names or indices -> int32 indices into PRIORS."""
-    out = []
-    for p in np.asarray(values).tolist():
-        if isinstance(p, str):
-            require(p in PRIORS, f"sweep: prior must be one of {PRIORS}, got {p!r}")
-            out.append(PRIORS.index(p))
-        else:
-            require(0 <= int(p) < len(PRIORS), f"sweep: prior index must be in [0, {len(PRIORS)}), got {p}")
-            out.append(int(p))
-    return np.asarray(out, np.int32)
 
 
 def sweep_adapt(

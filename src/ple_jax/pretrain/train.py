@@ -27,7 +27,7 @@ from jax.flatten_util import ravel_pytree
 from tqdm.auto import tqdm
 
 from ple_jax import checkpoint as ckpt
-from ple_jax.config import DiffusionConfig, ModelConfig, PretrainConfig, to_dict
+from ple_jax.config import DiffusionConfig, ModelConfig, PretrainConfig, from_dict, to_dict
 from ple_jax.data.episodes import (
     ContextTable,
     Episodes,
@@ -44,7 +44,7 @@ from ple_jax.data.normalization import Normalizer, fit_normalizer
 from ple_jax.diffusion.losses import denoising_error, draw_noise
 from ple_jax.diffusion.schedule import Schedule, cosine_schedule
 from ple_jax.errors import PleInputError, require
-from ple_jax.models.encoder import calibrate_encoder
+from ple_jax.models.encoder import calibrate_encoder, lift_features
 from ple_jax.models.planner import Planner
 from ple_jax.types import Array, Metrics, Params, PRNGKey
 
@@ -54,7 +54,7 @@ class PretrainData:
     """Normalised dataset on device.
 
     diffused [E, L, D] (what the U-Net models) · observations [E, L, S] · actions [E, L, A] ·
-    context: prefix sums of τ_full = [obs ‖ act] for f · index: valid segment starts.
+    context: prefix sums of lift_features(τ_full = [obs ‖ act]) for f · index: valid segment starts.
     """
 
     diffused: Array
@@ -79,7 +79,7 @@ def _prepare_data(episodes: Episodes, model_cfg: ModelConfig, normalizer: Normal
         diffused=diffused,
         observations=feats[..., :s],
         actions=feats[..., s:],
-        context=make_context_table(feats, episodes.mask),
+        context=make_context_table(lift_features(feats, model_cfg.encoder_features), episodes.mask),
         index=make_segment_index(episodes, model_cfg.horizon),
     )
 
@@ -311,8 +311,9 @@ def fit(
         if mngr.latest_step() is not None:  # resume: refuse another config before any work
             step, meta = ckpt.read_meta(mngr)
             wanted = trainer.meta(facts)
-            for part in ("model", "diffusion"):
-                ckpt.check_same(meta[part], wanted[part], f"{mngr.directory}/{step} [{part}]")
+            for part, cls in (("model", ModelConfig), ("diffusion", DiffusionConfig)):
+                # a field added since the checkpoint was written takes its default (from_dict), as load_pretrained does
+                ckpt.check_same(to_dict(from_dict(cls, meta[part])), wanted[part], f"{mngr.directory}/{step} [{part}]")
             ckpt.check_same(meta["pretrain"], wanted["pretrain"], f"{mngr.directory}/{step} [pretrain]", ignore=("n_steps",))
             ckpt.check_same(meta["dataset"], wanted["dataset"], f"{mngr.directory}/{step} [dataset]")
             require(meta["normalizer"]["kind"] == normalizer_kind, f"{mngr.directory}/{step}: normalizer {meta['normalizer']['kind']!r} vs requested {normalizer_kind!r}")
@@ -389,8 +390,6 @@ class Pretrained:
 
 def load_pretrained(run_dir: str | Path, step: int | None = None) -> Pretrained:
     """Load <run_dir>/checkpoints at `step` (default: latest). Errors name the directory."""
-    from ple_jax.config import from_dict
-
     run_dir = Path(run_dir)
     ck = run_dir / "checkpoints" if (run_dir / "checkpoints").is_dir() else run_dir
     mngr = ckpt.manager(ck, create=False)
