@@ -180,6 +180,6 @@ def test_product_grid_and_bad_grids():
     g = product_grid(lr=[1e-2, 3e-2], seed=[0, 1, 2])
     assert g["lr"].tolist() == [1e-2] * 3 + [3e-2] * 3 and g["seed"].tolist() == [0, 1, 2] * 2
     with pytest.raises(PleInputError, match="unknown grid axes"):
-        sweep_adapt(None, None, None, None, np.arange(2), None, {"beta": np.ones(2)})
+        sweep_adapt(None, None, None, None, np.arange(2), None, {"temperature": np.ones(2)})
     with pytest.raises(PleInputError, match="one length"):
         sweep_sample(None, None, None, None, np.zeros((2, 4)), np.zeros((2, 4)), None, None, {"u": np.ones(2), "v": np.ones(3)})

@@ -1,9 +1,9 @@
 """Preference inversion: adapt (z_w, z_l) per user with the planner frozen."""
 
-from ple_jax.adapt.inversion import (OBJECTIVES, PRIORS, SPACES, AdaptData, Adapter, AdaptPlan, AdaptState, RowHyper, adapt_users, check_pairs,
+from ple_jax.adapt.inversion import (OBJECTIVES, PRIORS, SPACES, AdaptData, Adapter, AdaptPlan, AdaptState, RowHyper, adapt_users, anchors_for, check_pairs,
                                      dataset_anchors, draw_prior, label_mean_ple, make_adapt, plan_adapt)
 from ple_jax.adapt.select import CVResult, cross_validate, fold_of_pairs, pair_margins
 
-__all__ = ["OBJECTIVES", "PRIORS", "SPACES", "AdaptData", "Adapter", "AdaptPlan", "AdaptState", "RowHyper", "adapt_users", "check_pairs",
+__all__ = ["OBJECTIVES", "PRIORS", "SPACES", "AdaptData", "Adapter", "AdaptPlan", "AdaptState", "RowHyper", "adapt_users", "anchors_for", "check_pairs",
            "dataset_anchors", "draw_prior", "label_mean_ple", "make_adapt", "plan_adapt", "CVResult", "cross_validate", "fold_of_pairs",
            "pair_margins"]

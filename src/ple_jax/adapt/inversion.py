@@ -153,6 +153,12 @@ def dataset_anchors(planner: Planner, params: Params, context) -> Array:
     return jax.jit(planner.encode_pooled)(params, episode_means(context))
 
 
+def anchors_for(cfg: AdaptConfig, planner: Planner, params: Params, context) -> Array | None:
+    """What adapt_users' `anchors` should be for this config: the dataset's episode embeddings in the simplex
+    space, None in the box space. context: PretrainData.context of the dataset the labels index."""
+    return dataset_anchors(planner, params, context) if cfg.space == "simplex" else None
+
+
 def label_mean_ple(anchors: Array, pairs: WinnerLoser) -> tuple[np.ndarray, np.ndarray]:
     """The label-only estimate (a baseline, no inversion): z_w = mean f(τ_full) of the episodes the user's
     winners come from, z_l the same for the losers. anchors [E, d_e], pairs [U, N] -> z_w, z_l [U, d_e]."""

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from ple_jax.adapt.inversion import AdaptData, make_adapt
+from ple_jax.adapt.inversion import AdaptData, anchors_for, check_anchors, make_adapt
 from ple_jax.baselines import lora as lora_lib
 from ple_jax.baselines.base import BaselineData, Program, cost_report, strip_metrics
 from ple_jax.baselines.dpo import DPOConfig, full_init, full_transform, make_dpo_trainer
@@ -127,8 +127,9 @@ class PLEMethod(_DiffusionMethod):
     def program(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey) -> Program:
         adapter = make_adapt(self.adapt_cfg, pre.trainer.planner, pre.trainer.schedule)
         ids = _ids(pairs)
-        adata = AdaptData(diffused=data.prepared.diffused, pairs=pairs, user_ids=ids)
-        return Program(adapter.adapt_chunk, adapter.init(key, ids), (pre.params, adata, key), self.adapt_cfg.n_steps,
+        anchors = check_anchors(self.adapt_cfg, anchors_for(self.adapt_cfg, pre.trainer.planner, pre.params, data.prepared.context), adapter.d_e)
+        adata = AdaptData(diffused=data.prepared.diffused, pairs=pairs, user_ids=ids, anchors=anchors)
+        return Program(adapter.adapt_chunk, adapter.init(key, ids, None, anchors), (pre.params, adata, key), self.adapt_cfg.n_steps,
                        self.adapt_cfg.chunk_size, False, "adapt[ple]")
 
     def adapt(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey) -> PLEState:

@@ -95,7 +95,7 @@ def _adapt_rows(c: Ablate, pre, data, pairs, key) -> tuple:
 
     import jax
 
-    from ple_jax.adapt.inversion import make_adapt, paired_loss
+    from ple_jax.adapt.inversion import anchors_for, make_adapt, paired_loss
     from ple_jax.cli.compare import fit_chunk
     from ple_jax.parallel.sweep import product_grid, sweep_adapt
 
@@ -108,7 +108,8 @@ def _adapt_rows(c: Ablate, pre, data, pairs, key) -> tuple:
         cfg = fit_chunk(c.adapt, n)
         grid = product_grid(prior=priors, seed=list(range(c.seeds)))
         print(f"== adapting {len(grid['seed'])} grid points ({len(priors)} priors × {c.seeds} seeds), N_adapt {n}", flush=True)
-        state, hist = sweep_adapt(make_adapt(cfg, planner, schedule), pre.params, data.prepared.diffused, pairs, ids, key, grid, progress=c.progress)
+        state, hist = sweep_adapt(make_adapt(cfg, planner, schedule), pre.params, data.prepared.diffused, pairs, ids, key, grid, progress=c.progress,
+                                  anchors=anchors_for(cfg, planner, pre.params, data.prepared.context))
         for g, (p, s) in enumerate(zip(grid["prior"].tolist(), grid["seed"].tolist())):
             rows.append({"prior": p, "seed": int(s), "n_adapt": n, "last_chunk_loss": float(hist[-1, g, 0])})
         zw.append(np.asarray(state.z_w)[:, 0])

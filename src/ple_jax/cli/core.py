@@ -88,7 +88,7 @@ def run_pretrain(c: Pretrain) -> None:
 def run_adapt(c: Adapt) -> None:
     import jax
     import jax.numpy as jnp
-    from ple_jax.adapt import adapt_users, make_adapt
+    from ple_jax.adapt import adapt_users, anchors_for, make_adapt
     from ple_jax.parallel import user_mesh
     from ple_jax.checkpoint import write_json_atomic
     from ple_jax.data.labels import load_labels, to_winner_loser, validate_labels
@@ -106,6 +106,7 @@ def run_adapt(c: Adapt) -> None:
     require(c.resume_group > 0, f"--resume-group must be > 0, got {c.resume_group}")
     data = prepare_data(episodes, mcfg, pre.normalizer)
     adapter = make_adapt(c.adapt, pre.trainer.planner, pre.trainer.schedule)
+    anchors = anchors_for(c.adapt, pre.trainer.planner, pre.params, data.context)
     pairs = to_winner_loser([users[n] for n in names])
     partial = _PartialAdapt(Path(str(c.out) + ".partial"), {
         "checkpoint": str(Path(c.checkpoint).absolute()), "checkpoint_step": pre.step, "dataset": str(Path(c.dataset).absolute()),
@@ -122,7 +123,7 @@ def run_adapt(c: Adapt) -> None:
         if g in done:
             continue
         st, h = adapt_users(adapter, pre.params, data.diffused, jax.tree_util.tree_map(lambda a: a[rows], pairs), jnp.asarray(rows),
-                            key, c.max_users_per_call, c.progress, mesh=mesh)
+                            key, c.max_users_per_call, c.progress, mesh=mesh, anchors=anchors)
         partial.save(g, np.asarray(st.z_w), np.asarray(st.z_l), np.asarray(h[-1]))
     parts = [partial.load(g) for g in range(len(groups))]
     z_w, z_l, last = (np.concatenate([p[i] for p in parts]) for i in range(3))

@@ -134,7 +134,7 @@ class LabelBackend:
                  baselines: dict | None = None):
         """baselines: {name: ple_jax.baselines Method} overriding the registry (default: get_method(name,
         sample=cfg.sample, progress=False), each method's own training config)."""
-        from ple_jax.adapt import make_adapt
+        from ple_jax.adapt import anchors_for, make_adapt
         from ple_jax.data.d4rl import load_d4rl
         from ple_jax.pretrain import load_pretrained, prepare_data
 
@@ -164,6 +164,7 @@ class LabelBackend:
         self.fingerprint = fingerprint(self.obs, self.act, self.lengths)
         self.data = prepare_data(ep, mcfg, self.pre.normalizer)
         self.adapter = make_adapt(self.cfg.adapt, self.pre.trainer.planner, self.pre.trainer.schedule)
+        self.anchors = anchors_for(self.cfg.adapt, self.pre.trainer.planner, self.pre.params, self.data.context)
         self.rows = max(self.cfg.show, len(self.cfg.methods))
         self._lock = threading.Lock()
         self._chain = make_chain_sampler(self.pre, self.cfg.sample, self.cfg.chain)
@@ -210,7 +211,7 @@ class LabelBackend:
         t0 = time.time()
         with self._lock:
             state, hist = adapt_users(self.adapter, self.pre.params, self.data.diffused, pairs, jnp.asarray([user_id]),
-                                      jax.random.PRNGKey(self.cfg.seed), progress=False)
+                                      jax.random.PRNGKey(self.cfg.seed), progress=False, anchors=self.anchors)
             z_w, z_l = np.asarray(state.z_w[0]), np.asarray(state.z_l[0])
         return z_w, z_l, float(hist[-1, 0]), time.time() - t0
 
