@@ -7,7 +7,8 @@ Label file (`ple_jax.labels/1`)::
                "bob": [...]}}
 
 `label` is 1.0 when segment 1 is preferred, 0.0 when segment 2 is, 0.5 for "can't tell" (kept in the
-file, ignored by preference inversion). Segments index the episodes of the dataset the labels were
+file, ignored by preference inversion). User names are non-empty and unique (a name given twice is
+refused, not silently merged). Segments index the episodes of the dataset the labels were
 made on; `validate_labels` checks every index before any work starts.
 """
 
@@ -122,25 +123,57 @@ def save_labels(path: str | os.PathLike, users: dict[str, PreferenceLabels], hor
     os.replace(tmp, path)
 
 
+class _Object(dict):
+    """A JSON object as read by load_labels: a dict plus the keys that appeared more than once in it
+    (plain json.loads keeps the last value of a repeated key without a word)."""
+
+    repeated: tuple[str, ...] = ()
+
+
+def _object_keeping_repeats(pairs: list[tuple[str, object]]) -> _Object:
+    """json object_pairs_hook: the object, with its repeated keys recorded (checked by `_no_repeats`)."""
+    obj = _Object()
+    repeated = []
+    for k, v in pairs:
+        if k in obj and k not in repeated:
+            repeated.append(k)
+        obj[k] = v
+    obj.repeated = tuple(repeated)
+    return obj
+
+
+def _no_repeats(obj, where: str, what: str = "key") -> None:
+    repeated = getattr(obj, "repeated", ())
+    if repeated:
+        raise PleInputError(f"{where}: {what} {repeated[0]!r} appears more than once")
+
+
 def load_labels(path: str | os.PathLike) -> tuple[dict[str, PreferenceLabels], int]:
-    """Read a label file -> ({user: PreferenceLabels}, horizon). Errors name the file and the field."""
+    """Read a label file -> ({user: PreferenceLabels}, horizon). Errors name the file and the field.
+
+    Refused besides malformed pairs: a key given twice in any object (two users of one name would
+    otherwise silently become the last one) and an empty user name."""
     path = Path(path)
     require(path.is_file(), f"{path}: label file not found")
     try:
-        doc = json.loads(path.read_text())
+        doc = json.loads(path.read_text(), object_pairs_hook=_object_keeping_repeats)
     except json.JSONDecodeError as e:
         raise PleInputError(f"{path}: not valid JSON ({e})") from None
     require(isinstance(doc, dict) and doc.get("format") == FORMAT, f"{path}: 'format' must be {FORMAT!r}")
+    _no_repeats(doc, str(path))
     require(isinstance(doc.get("horizon"), int) and doc["horizon"] > 0, f"{path}: 'horizon' must be a positive integer")
     users = doc.get("users")
     require(isinstance(users, dict) and users, f"{path}: 'users' must be a non-empty object")
+    _no_repeats(users, f"{path}: users", "user name")
     out = {}
     for name, pairs in users.items():
+        require(name.strip() != "", f"{path}: users: a user name is empty ({name!r}); every user needs a name")
         require(isinstance(pairs, list) and pairs, f"{path}: users.{name} must be a non-empty list of pairs")
         cols = {k: [] for k in PAIR_KEYS}
         for i, p in enumerate(pairs):
             missing = [k for k in PAIR_KEYS if not isinstance(p, dict) or k not in p]
             require(not missing, f"{path}: users.{name}[{i}] is missing {missing}")
+            _no_repeats(p, f"{path}: users.{name}[{i}]")
             for k in PAIR_KEYS:
                 v = p[k]
                 where = f"{path}: users.{name}[{i}].{k}"
