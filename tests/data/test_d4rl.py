@@ -199,3 +199,28 @@ def test_random_episode_splits_round_trip(lengths, kinds, open_last, with_next, 
     else:
         assert back.next_observations is None
     assert report.num_steps == sum(lengths) and report.num_open == int(open_last)
+
+
+def test_integer_observations_and_actions_convert_with_a_warning_naming_the_key(tmp_path):
+    import warnings
+
+    raw = raw_dataset()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # float arrays load without a word
+        load_d4rl(write_raw(tmp_path / "float.hdf5", raw))
+    for key, dtype in (("observations", np.int64), ("actions", np.int32), ("actions", np.uint8)):
+        ints = {**raw, key: np.abs(raw[key]).round().astype(dtype)}
+        path = write_raw(tmp_path / f"{key}-{np.dtype(dtype).name}.hdf5", ints)
+        with pytest.warns(UserWarning, match=rf"{path}: '{key}' holds integers \(dtype {np.dtype(dtype).name}\); converted to float32"):
+            data, _ = load_d4rl(path)
+        arr = data.episodes.observations if key == "observations" else data.episodes.actions
+        assert arr.dtype == np.float32
+        np.testing.assert_array_equal(np.asarray(arr)[0, :4], ints[key][:4].astype(np.float32))  # episode 0 = rows 0-3
+
+
+def test_boolean_observations_or_actions_are_refused_naming_the_key(tmp_path):
+    raw = raw_dataset()
+    for key in ("observations", "actions"):
+        path = write_raw(tmp_path / f"{key}.hdf5", {**raw, key: raw[key] > 3})
+        with pytest.raises(PleInputError, match=rf"{path}: '{key}' holds booleans"):
+            load_d4rl(path)

@@ -11,7 +11,8 @@ end; `LoadReport.num_open` counts it). A step with both flags set is refused: D4
 two differently (`qlearning_dataset` drops timeout steps, keeps terminal ones), so such a file is ambiguous.
 
 `load_d4rl` validates everything on the host before building arrays and raises `PleInputError` naming the
-file and the key. Episodes shorter than the horizon are kept (the segment sampler skips them) and counted
+file and the key. Observations and actions are float: integer ones are converted to float32 with a
+warning naming the key (exact up to 2^24), boolean ones are refused (most likely the wrong array). Episodes shorter than the horizon are kept (the segment sampler skips them) and counted
 in the report; only a file with no episode at least `horizon` long is an error.
 
 `save_d4rl` writes the same layout atomically (temp file in the target folder, then `os.replace`) with
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import warnings
 from pathlib import Path
 
 import h5py
@@ -154,6 +156,9 @@ def load_d4rl(path: str | os.PathLike, horizon: int = 1) -> tuple[D4RLData, Load
         for key, arr in (("observations", obs), ("actions", act)):
             require(arr.ndim == 2, f"{source}: '{key}' must be [N, dim], got shape {arr.shape}")
             require(arr.shape[0] == n, f"{source}: '{key}' has {arr.shape[0]} steps but 'rewards' has {n}")
+            require(arr.dtype.kind != "b", f"{source}: '{key}' holds booleans; it must hold real numbers (float)")
+            if arr.dtype.kind in "iu":
+                warnings.warn(f"{source}: '{key}' holds integers (dtype {arr.dtype}); converted to float32", stacklevel=2)
         terminals = _read_flag(f, "terminals", n, source)
         timeouts = _read_flag(f, "timeouts", n, source)
         both = terminals & timeouts
