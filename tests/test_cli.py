@@ -9,6 +9,7 @@ from ple_jax.cli import main
 from ple_jax.data.d4rl import save_d4rl
 from ple_jax.data.labels import PreferenceLabels, save_labels
 from ple_jax.data.toy import style_episodes
+from ple_jax.errors import PleInputError
 
 MODEL = ["--model.obs-dim", "4", "--model.act-dim", "2", "--model.horizon", "8", "--model.dim", "16", "--model.dim-mults", "1", "2", "--model.d-e", "4"]
 PRE = ["--diffusion.n-steps", "20", "--pretrain.n-steps", "20", "--pretrain.chunk-size", "10", "--pretrain.checkpoint-every", "10", "--pretrain.batch-size", "8"]
@@ -81,3 +82,29 @@ def test_resume_with_another_config_is_refused(files, capsys):
     bad(capsys, ["pretrain", "--dataset", str(d / "toy.hdf5"), "--run-dir", str(d / "run"), *MODEL, "--model.d-e", "8", *PRE],
         r"another config \(d_e: checkpoint 4 vs requested 8\)")
     assert sorted(p.name for p in (d / "run" / "checkpoints").iterdir()) == before
+
+
+def test_a_refused_pretrain_creates_no_run_directory(scored_toy, capsys, tmp_path):
+    """Every refusal of `ple-jax pretrain` (a bad config, a dataset that does not fit) leaves no directory."""
+    import jax
+
+    from ple_jax.config import DiffusionConfig, PretrainConfig
+    from ple_jax.data.d4rl import load_d4rl
+    from ple_jax.pretrain import fit, make_pretrain
+    from tests.label.conftest import TINY_MODEL
+
+    data = str(scored_toy[0])
+    run = tmp_path / "runs" / "r"
+    argv = ["pretrain", "--dataset", data, "--run-dir", str(run), *MODEL, *PRE, "--no-progress"]
+    bad(capsys, argv + ["--normalizer", "cfd"], r"normalizer.* must be one of .*gaussian.*cdf.*limits.*, got 'cfd'")
+    bad(capsys, argv + ["--max-minutes", "0"], r"(--max-minutes|time budget) must be > 0")
+    bad(capsys, argv + ["--model.obs-dim", "5"], r"toy\.hdf5: observations have 4 features, model\.obs_dim=5")
+    bad(capsys, argv + ["--model.horizon", "64"], r"no episode is at least horizon=64")
+    bad(capsys, argv + ["--model.d-e", "0"], r"model\.d_e must be > 0")
+    assert not (tmp_path / "runs").exists()
+    # the library entry too: fit checks everything before it makes run_dir
+    trainer = make_pretrain(TINY_MODEL, DiffusionConfig(n_steps=10), PretrainConfig(n_steps=10, chunk_size=10, checkpoint_every=10))
+    episodes = load_d4rl(data, horizon=TINY_MODEL.horizon)[0].episodes
+    with pytest.raises(PleInputError, match="normalizer kind must be one of"):
+        fit(trainer, episodes, jax.random.PRNGKey(0), run_dir=run, normalizer_kind="cfd", progress=False)
+    assert not (tmp_path / "runs").exists()

@@ -73,10 +73,14 @@ def _load_dataset(path: Path, horizon: int):
 
 
 def run_pretrain(c: Pretrain) -> None:
+    """Nothing is created (no run directory) unless every check of the configs and the dataset passes."""
     import jax
+    from ple_jax.data.normalization import KINDS
     from ple_jax.pretrain import fit, make_pretrain
 
     trainer = make_pretrain(c.model, c.diffusion, c.pretrain)  # validates the configs first
+    require(c.normalizer in KINDS, f"--normalizer must be one of {'|'.join(KINDS)}, got {c.normalizer!r}")
+    require(c.max_minutes is None or c.max_minutes > 0, f"--max-minutes must be > 0, got {c.max_minutes}")
     episodes, report = _load_dataset(c.dataset, c.model.horizon)
     print(f"{c.dataset}: {episodes.num_episodes} episodes ({report.num_short} shorter than horizon {c.model.horizon}, skipped)")
     budget = None if c.max_minutes is None else 60.0 * c.max_minutes

@@ -40,7 +40,7 @@ from ple_jax.data.episodes import (
     segment_context,
     validate_episodes,
 )
-from ple_jax.data.normalization import Normalizer, fit_normalizer
+from ple_jax.data.normalization import KINDS as NORMALIZER_KINDS, Normalizer, fit_normalizer
 from ple_jax.diffusion.losses import denoising_error, draw_noise
 from ple_jax.diffusion.schedule import Schedule, cosine_schedule
 from ple_jax.errors import PleInputError, require
@@ -217,7 +217,7 @@ def make_pretrain(model_cfg: ModelConfig, diffusion_cfg: DiffusionConfig, cfg: P
 
 def restore_state(trainer: Pretrainer, mngr, step: int, meta: dict) -> tuple[TrainState, dict]:
     """(TrainState, normalizer payload) of checkpoint `step`. Checkpoints written before the optimiser state
-    was raveled (per-leaf Adam moments, up to session 7) are read too and their moments raveled, so an old run
+    was raveled (per-leaf Adam moments, before 2026-12-14) are read too and their moments raveled, so an old run
     resumes or samples unchanged."""
     template = {"state": jax.eval_shape(trainer.init, jax.random.PRNGKey(0)), "normalizer": normalizer_template(meta)}
     try:
@@ -296,9 +296,11 @@ def fit(
     `stop_after_chunks` ends early (used by tests to simulate an interrupted run).
     `time_budget_s`: stop at the first chunk boundary after this many wall seconds (counted from the
     call), saving a checkpoint there; the same call again continues (a GPU lease, a cluster slot).
+    A refused call creates nothing: run_dir is made only once every check has passed.
     """
     t_start = time.perf_counter()
     require(time_budget_s is None or time_budget_s > 0, f"time budget must be > 0 seconds, got {time_budget_s}")
+    require(normalizer_kind in NORMALIZER_KINDS, f"normalizer kind must be one of {NORMALIZER_KINDS}, got {normalizer_kind!r}")
     cfg = trainer.cfg
     facts = check_dataset(episodes, trainer.model_cfg, dataset_name)
     facts["name"] = dataset_name
@@ -307,8 +309,9 @@ def fit(
     normalizer = None
     if run_dir is not None:
         run_dir = Path(run_dir)
-        mngr = ckpt.manager(run_dir / "checkpoints")
-        if mngr.latest_step() is not None:  # resume: refuse another config before any work
+        if (run_dir / "checkpoints").is_dir():  # opening an existing directory creates nothing
+            mngr = ckpt.manager(run_dir / "checkpoints")
+        if mngr is not None and mngr.latest_step() is not None:  # resume: refuse another config before any work
             step, meta = ckpt.read_meta(mngr)
             wanted = trainer.meta(facts)
             for part, cls in (("model", ModelConfig), ("diffusion", DiffusionConfig)):
@@ -331,6 +334,8 @@ def fit(
         cal = lambda p: {**p, "encoder": calibrate_encoder(p["encoder"], means)}
         state = state.replace(params=cal(state.params), ema_params=cal(state.ema_params))
     meta = trainer.meta(facts, normalizer)
+    if run_dir is not None and mngr is None:  # a fresh run: its directory appears now, after the checks
+        mngr = ckpt.manager(run_dir / "checkpoints")
     train_key = jax.random.fold_in(key, 1)
     chunk = trainer.train_chunk
     start = int(state.step)
