@@ -51,7 +51,7 @@ def test_time_budget_stops_at_a_chunk_with_a_checkpoint_and_resumes(toy, tiny_mo
 
 
 def _write_legacy_copy(run: Path, out: Path) -> None:
-    """Rewrite the latest checkpoint of `run` under `out` in the layout of up to session 7: the Adam moments
+    """Rewrite the latest checkpoint of `run` under `out` in the layout used before 2026-12-14: the Adam moments
     as parameter-shaped trees instead of vectors [P]."""
     from jax.flatten_util import ravel_pytree
 

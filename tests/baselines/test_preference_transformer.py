@@ -130,7 +130,7 @@ def test_single_user_equals_its_row_of_the_vmapped_run_and_loss_values(run):
     assert set(h) == set(history) and all(v.shape == (3,) for v in h.values())
     # same function up to float reassociation (vmapped matmuls); tiny parameters drift apart under Adam,
     # so compare what the model computes, not every weight
-    # (drift measured after the RNG change of session 3: training loss 1.5e-3, held-out loss 8.3e-3 relative;
+    # (drift measured after the RNG change of 2026-12-13: training loss 1.5e-3, held-out loss 8.3e-3 relative;
     # user 0's pairs trained with user 1's key: 4-16 % apart in training loss, 11-21 % in held-out loss)
     np.testing.assert_allclose(h["pt/loss"], history["pt/loss"][:, 0], rtol=1e-2)
     np.testing.assert_allclose(h["pt/eval_loss"], history["pt/eval_loss"][:, 0], rtol=3e-2)

@@ -20,7 +20,7 @@ PLE lift near zero points at the inversion or the labels (ple-clean-pairs tells 
 pretraining (the planner ignores z). Where the inverted z's lie is reported along the oracle axis: position 0 at
 the bottom episodes' mean z, 1 at the top's (z_w above z_l: the inversion ordered winners above losers along it).
 These are scores of generated plans, open loop; executed closed-loop behaviour (`ple-jax compare --people`) can
-rank the conditions differently (docs/LABELLING.md, session 15).
+rank the conditions differently (experiments/results/label-sim-walker-qd-cpu-s15/README.md).
 
     doc = steer_report(pre, episodes, people={"upright": labels, ...}, task="walker2d", cfg=SteerConfig())
 """

@@ -1,5 +1,5 @@
 """One interface for every method (PLE ours and the paper's baselines), so adaptation, cost and
-evaluation are written once (the contract is /tmp/lead/INTERFACE.md, restated here).
+evaluation are written once (the contract, stated here).
 
     class Method(Protocol):
         name: str

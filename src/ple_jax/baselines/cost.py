@@ -33,7 +33,7 @@ from ple_jax.data.labels import WinnerLoser
 from ple_jax.data.normalization import fit_normalizer
 
 SIZES = {
-    # hopper sizes; U-Nets of the SPEC §2 table
+    # hopper sizes; U-Nets of the paper's and Diffuser's sizes
     "tiny": ModelConfig(obs_dim=11, act_dim=3, horizon=8, dim=8, dim_mults=(1,), d_e=16),
     "diffuser": ModelConfig(obs_dim=11, act_dim=3, horizon=32, dim=32, dim_mults=(1, 2, 4, 8), d_e=16),
     "dd": ModelConfig(obs_dim=11, act_dim=3, horizon=100 - 100 % 4, dim=128, dim_mults=(1, 4, 8), d_e=16),

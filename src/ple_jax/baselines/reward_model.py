@@ -10,7 +10,7 @@ All users train in one compiled call: φ is stacked [U, ...] and the step is `vm
 user's init, minibatches and order come from `fold_in(key, user_id)`, so a user's φ does not depend on
 who else is in the batch.
 
-Guidance (SPEC §3; Dhariwal & Nichol's ε form, with Diffuser's settings):
+Guidance (Dhariwal & Nichol's ε form, with Diffuser's settings):
     x⁽⁰⁾ = x_k,   x⁽ʲ⁾ = x⁽ʲ⁻¹⁾ + s·(1−ᾱ_k)·∇_x r_φ(x⁽ʲ⁻¹⁾)   (j = 1 … n_guide_steps, s_0 held fixed),
     ε̄ = ε(x_k, k) − (x⁽ⁿ⁾ − x_k) / sqrt(1−ᾱ_k),               and ε̄ = ε for k < t_stopgrad.
 With n_guide_steps = 1 this is exactly ε̄ = ε − sqrt(1−ᾱ_k)·s·∇_x r_φ(x_k); more steps follow the reward
@@ -18,7 +18,7 @@ gradient further, as Diffuser's `n_step_guided_p_sample` does (it scales by the 
 moves x itself; here the move is folded into ε so any sampler (DDIM/DDPM) takes it unchanged).
 
 Choices (documented, the paper is silent): r_φ is trained on clean segments (the offline data), not on
-noised x_k as Diffuser's value function is, because the SPEC's reward model is a plain BT model on
+noised x_k as Diffuser's value function is, because the paper's reward model is a plain BT model on
 segments; t_stopgrad counts training-schedule steps k (k < t_stopgrad means the last, least noisy
 steps); Diffuser's locomotion settings are scale 0.1, t_stopgrad 2, n_guide_steps 2.
 """

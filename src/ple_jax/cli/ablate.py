@@ -257,7 +257,7 @@ def seed_summary(doc: dict) -> list[dict]:
              "within_se": float(np.mean([r["utility"]["se"] or 0.0 for r in rows])), "min": float(m.min()), "max": float(m.max()),
              "lowest_loss": float(m[np.argmin(loss)]), "loss_spread": float((loss.max() - loss.min()) / loss.min()),
              "spearman": float(spearmanr(loss, m).statistic)}
-        if all("z_w" in r for r in rows):  # ablate.json since session 17
+        if all("z_w" in r for r in rows):  # ablate.json since 2026-12-18
             zw, zl = np.asarray([r["z_w"] for r in rows]), np.asarray([r["z_l"] for r in rows])
             s.update(z_w_spread=float(pdist(zw).mean()), z_l_spread=float(pdist(zl).mean()), z_gap=float(np.linalg.norm(zw - zl, axis=1).mean()))
         out.append(s)

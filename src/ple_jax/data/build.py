@@ -4,7 +4,7 @@
     # = ple-jax data build hopper-medium-replay --out data/hopper-medium-replay.hdf5
 
 The 15 datasets are {hopper, walker2d, halfcheetah} x {random, medium, medium-replay, medium-expert,
-expert}, built the way D4RL built its v2 MuJoCo data (SPEC §4); substitutions are marked (*):
+expert}, built the way D4RL built its v2 MuJoCo data; substitutions are marked (*):
 
     random         uniform random actions in the actuator range (* D4RL v2: a randomly initialised policy)
     medium         the policy run's `medium` snapshot (≈ 1/3 of expert), stochastic (tanh-Gaussian sample)

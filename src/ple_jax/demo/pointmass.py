@@ -30,7 +30,7 @@ GAIN = 3.0
 FEATURES = ("eastward", "northward", "speed", "anticlockwise turning")
 # Users whose criterion the unadapted planner does not already meet (it heads west slowly from rest), chosen from
 # the reach of z (each family's mean z executed, before any adapted planner ran on "southbound" or "speedster"):
-# README, "The demo's users". Not here: "head west" and "move slowly" (met by ε(∅) already) and "turn
+# docs/RESULTS.md, §1. Not here: "head west" and "move slowly" (met by ε(∅) already) and "turn
 # anticlockwise" (no z makes this planner circle from rest).
 USERS = {
     "eastbound": ((1.0, 0.0, 0.0, 0.0), "head east"),

@@ -53,7 +53,7 @@ CONTRASTIVE_ADAPT = AdaptConfig(n_steps=300, batch_size=16, chunk_size=100, lr=0
 class DemoConfig:
     """Everything `make demo` runs; defaults finish in a few minutes on 2 CPU cores.
 
-    task 'halfcheetah-gaits' is the harder, slower alternative; its measured outcome is in the README.
+    task 'halfcheetah-gaits' is the harder, slower alternative; its measured outcome is in docs/RESULTS.md, §2.
     eval_starts × eval_draws episodes per user and arm (paired across arms).
     """
 

@@ -12,7 +12,7 @@ depend on which other episodes or users share the batch (and a Python loop over 
 reproduces the vectorised rollout; tests/evaluate).
 
 Diffusion methods supply an ε builder `eps_fn_builder(params, state) -> eps_fn(x [B, H, D], k [B]) -> ε
-[B, H, D]` in normalised space (INTERFACE.md); builders for the methods of the paper:
+[B, H, D]` in normalised space (baselines/base.py); builders for the methods of the paper:
 
     null_eps_builder(planner)                        Diffuser: ε(∅), state unused
     ple_eps_builder(planner)                         PLE: state = PLEState(z_w, z_l, u, v)

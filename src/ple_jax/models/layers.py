@@ -9,7 +9,7 @@ becoming a grouped convolution, and compiles faster.
 Measured side by side (same call, one H200, benchmarks/results/h200-s7/; bf16 Diffuser-size U-Net unless
 said): inversion for one user (128 rows) einsum 1.96x xla; pretraining the compare cell's U-Net at batch 32
 einsum 1.70x, at batch 256 level (xla 0.98x); inversion at 64 and 1024 users folded (8192 and 131072 rows)
-xla 1.7x einsum (one H100, session 5, benchmarks/results/adapt_gpu_cudnn.json).
+xla 1.7x einsum (one H100, benchmarks/results/adapt_gpu_cudnn.json; docs/PERFORMANCE.md).
 'auto' (default) picks at trace time: 'xla' on a GPU backend when the conv's batch has at least
 AUTO_XLA_MIN_ROWS rows, otherwise 'einsum' (rows between 256 and 8192 are not measured; the threshold sits just
 above 256, where the two were level). The environment variable PLE_JAX_CONV (einsum | xla) overrides it. Both give

@@ -1,4 +1,4 @@
-"""Quality-diversity Walker2d gaits for the human-preference experiment (SPEC §5): QDax's MAP-Elites over
+"""Quality-diversity Walker2d gaits for the human-preference experiment: QDax's MAP-Elites over
 the committed SAC walker policy's MLP, on our MJX walker2d (gymnasium-v5 physics).
 
     run = train_qd(QDConfig(iterations=500, batch_size=256), "runs/qd-walker")   # repertoire + metrics
