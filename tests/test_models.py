@@ -145,3 +145,27 @@ def test_quadratic_encoder_features_lift_products_and_keep_the_pooled_path_exact
     lin = Planner(cfg.replace(encoder_features="linear"))
     lp = random_params(lin, seed=0)
     np.testing.assert_allclose(lin.encode(lp, a, all_steps), lin.encode(lp, b, all_steps), atol=1e-6)
+
+
+def test_film_conditioning_scales_and_shifts_and_zero_film_is_the_unconditioned_block():
+    import flax.linen as nn
+
+    from ple_jax.models.unet import ResidualTemporalBlock
+
+    x = jax.random.normal(jax.random.PRNGKey(0), (3, 8, 4))
+    emb = jax.random.normal(jax.random.PRNGKey(1), (3, 6))
+    film = ResidualTemporalBlock(8, 5, 4, film=True)
+    p = film.init(jax.random.PRNGKey(2), x, emb)
+    dense = [k for k in p["params"] if k.startswith("Dense")]
+    assert len(dense) == 1 and p["params"][dense[0]]["kernel"].shape == (6, 16)  # γ and β for 8 features
+    zero = jax.tree_util.tree_map(jnp.zeros_like, p["params"][dense[0]])
+    p0 = {"params": {**p["params"], dense[0]: zero}}
+    # γ = β = 0: the embedding has no effect, whatever it is
+    np.testing.assert_allclose(film.apply(p0, x, emb), film.apply(p0, x, 3 * emb + 1), atol=1e-6)
+    assert float(jnp.abs(film.apply(p, x, emb) - film.apply(p, x, 3 * emb + 1)).max()) > 1e-3
+    from ple_jax.config import ModelConfig
+    from ple_jax.evaluate.synthetic import random_params
+    from ple_jax.models.planner import Planner
+
+    add, flm = (Planner(ModelConfig(obs_dim=4, act_dim=2, horizon=8, dim=8, dim_mults=(1,), d_e=4, conditioning=c)) for c in ("add", "film"))
+    assert count_params(random_params(flm)["unet"]) > count_params(random_params(add)["unet"])

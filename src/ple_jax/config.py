@@ -22,6 +22,8 @@ class ModelConfig:
     [s ‖ a] itself, so z sees only first moments (mean state and action); 'quadratic' (our
     extension): [s ‖ a] and every product of two of its entries, so z also sees correlations such as
     v_x·a_y − v_y·a_x (turning sense), which two circles of opposite sense share no first moment of.
+    conditioning: how the [time ‖ context] embedding enters each residual block: 'add' (Diffuser: a shift)
+    or 'film' (our option: a scale and a shift of the block's features).
     """
 
     obs_dim: int = struct.field(pytree_node=False, default=17)
@@ -35,6 +37,7 @@ class ModelConfig:
     groups: int = struct.field(pytree_node=False, default=8)
     inv_hidden: int = struct.field(pytree_node=False, default=256)
     encoder_features: Literal["linear", "quadratic"] = struct.field(pytree_node=False, default="linear")
+    conditioning: Literal["add", "film"] = struct.field(pytree_node=False, default="add")
 
     @property
     def transition_dim(self) -> int:
@@ -52,6 +55,7 @@ class ModelConfig:
         require(self.d_e > 0, f"model.d_e must be > 0, got {self.d_e}")
         require(self.variant in ("states", "joint"), f"model.variant must be 'states' or 'joint', got {self.variant!r}")
         require(self.encoder_features in ("linear", "quadratic"), f"model.encoder_features must be linear|quadratic, got {self.encoder_features!r}")
+        require(self.conditioning in ("add", "film"), f"model.conditioning must be add|film, got {self.conditioning!r}")
         require(self.dim > 0 and self.dim % self.groups == 0, f"model.dim={self.dim} must be a positive multiple of groups={self.groups}")
         require(len(self.dim_mults) >= 1 and all(isinstance(m, int) and m >= 1 for m in self.dim_mults),
                 f"model.dim_mults must be positive integers, got {self.dim_mults}")

@@ -5,7 +5,8 @@ with a per-row flag use_context [B]; the null context ∅ is a zeroed context em
 Diffuser's classifier-free dropout), so ε(∅) needs no separate network.
 
 Blocks: Conv1d(k=5, im2col form: models/layers.py) → GroupNorm(8) → Mish; residual blocks add a Mish → Dense projection of the
-[time ‖ context] embedding; levels of 2 residual blocks; stride-2 conv down, transposed conv up.
+[time ‖ context] embedding (ModelConfig.conditioning 'add', Diffuser's), or scale and shift by one ('film'); levels of 2
+residual blocks; stride-2 conv down, transposed conv up.
 """
 
 from __future__ import annotations
@@ -49,12 +50,18 @@ class ResidualTemporalBlock(nn.Module):
     features: int
     kernel_size: int
     groups: int
+    film: bool = False
 
     @nn.compact
     def __call__(self, x: Array, emb: Array) -> Array:
-        """x [B, H, C], emb [B, E] -> [B, H, features]."""
+        """x [B, H, C], emb [B, E] -> [B, H, features]. The embedding shifts the first conv block's output
+        (Diffuser), or with film=True scales and shifts it: h·(1 + γ) + β (FiLM)."""
         h = Conv1dBlock(self.features, self.kernel_size, self.groups)(x)
-        h = h + nn.Dense(self.features)(mish(emb))[:, None, :]
+        if self.film:
+            gamma, beta = jnp.split(nn.Dense(2 * self.features)(mish(emb))[:, None, :], 2, axis=-1)
+            h = h * (1.0 + gamma) + beta
+        else:
+            h = h + nn.Dense(self.features)(mish(emb))[:, None, :]
         h = Conv1dBlock(self.features, self.kernel_size, self.groups)(h)
         res = x if x.shape[-1] == self.features else Conv1d(self.features, 1)(x)
         return h + res
@@ -77,7 +84,7 @@ class TemporalUnet(nn.Module):
         c = c * use_context.astype(c.dtype)[:, None]
         emb = jnp.concatenate([t, c], axis=-1)
 
-        block = lambda f: ResidualTemporalBlock(f, cfg.kernel_size, cfg.groups)
+        block = lambda f: ResidualTemporalBlock(f, cfg.kernel_size, cfg.groups, cfg.conditioning == "film")
         widths = [dim * m for m in cfg.dim_mults]
         h, skips = x, []
         for i, w in enumerate(widths):  # down: 2 blocks, keep a skip, halve H (not at the last level)
