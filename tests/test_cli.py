@@ -108,3 +108,53 @@ def test_a_refused_pretrain_creates_no_run_directory(scored_toy, capsys, tmp_pat
     with pytest.raises(PleInputError, match="normalizer kind must be one of"):
         fit(trainer, episodes, jax.random.PRNGKey(0), run_dir=run, normalizer_kind="cfd", progress=False)
     assert not (tmp_path / "runs").exists()
+
+
+def _cli(*args: str):
+    """`python -m ple_jax.cli ARGS` in a fresh interpreter -> CompletedProcess (text stdout, stderr)."""
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "ple_jax.cli", *args], capture_output=True, text=True, timeout=600)
+
+
+def test_stdout_is_only_the_commands_own_output(scored_toy):
+    """`ple-jax data info FILE > info.json` writes JSON, and a command that imports mujoco.mjx (demo, through
+    the MJX envs) prints mjx's import notices ("Failed to import warp: ...") on stderr, never stdout."""
+    import importlib.util
+
+    from ple_jax.data.build import dataset_info
+
+    info = _cli("data", "info", str(scored_toy[0]))
+    assert info.returncode == 0, info.stderr
+    assert json.loads(info.stdout) == json.loads(json.dumps(dataset_info(scored_toy[0])))  # all of stdout is the JSON
+    assert json.loads(info.stdout)["num_episodes"] == 40
+    demo = _cli("demo", "--help")
+    assert demo.returncode == 0, demo.stderr
+    assert demo.stdout.startswith("usage: ple-jax demo"), demo.stdout[:300]
+    assert "Failed to import" not in demo.stdout
+    if importlib.util.find_spec("warp") is None:  # mjx did print its notice, on stderr
+        assert "Failed to import warp" in demo.stderr, demo.stderr
+
+
+def test_top_level_help_imports_no_heavy_module():
+    """`ple-jax --help` lists every subcommand from the CLI modules' source, importing none of them."""
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom ple_jax.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in ('jax', 'flax', 'brax', 'mujoco', 'matplotlib', 'sklearn', 'qdax', 'h5py') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout[-500:]
+    for name in ("pretrain", "adapt", "data", "demo", "label-export", "qd"):
+        assert name in out.stdout
+
+
+def test_the_command_index_read_from_source_equals_the_modules_commands():
+    from ple_jax.cli import _commands, _index
+
+    imported = {name: (run.__module__.rsplit(".", 1)[-1], doc) for name, (_, run, doc) in _commands().items()}
+    assert _index() == imported
+    assert list(_index()) == list(imported)  # the --help order too
+

@@ -17,10 +17,15 @@ Bad input stops with one line `error: ...` naming the file or field, exit status
 
 from __future__ import annotations
 
+import ast
+import contextlib
+import dataclasses
 import importlib
+import inspect
 import pkgutil
 import sys
 import typing
+from pathlib import Path
 from typing import Annotated, Any, Callable, Union
 
 import tyro
@@ -30,23 +35,64 @@ from ple_jax.errors import PleInputError
 # Modules listed first in `ple-jax --help`, in this order; any other module with COMMANDS follows.
 _ORDER = ("core", "data", "evaluate", "compare", "label", "demo")
 
+# Third-party modules that print to stdout when imported: mujoco.mjx.warp prints "Failed to import warp: ..."
+# and "Failed to import mujoco_warp: ..." without the optional `warp` package. Their import-time output goes
+# to stderr while a command runs, so a command's stdout is only its own output (`data info FILE > info.json`).
+CHATTY_IMPORTS = ("mujoco.mjx.warp",)
+
 
 def commands() -> dict[str, tuple[Any, Callable[[Any], None]]]:
-    """{name: (config type, run)} of every subcommand."""
+    """{name: (config type, run)} of every subcommand (imports every CLI module)."""
     return {name: (tp, run) for name, (tp, run, _) in _commands().items()}
+
+
+def _modules() -> list[str]:
+    """The CLI modules, in `--help` order."""
+    found = [m.name for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_")]
+    return sorted(found, key=lambda m: (_ORDER.index(m) if m in _ORDER else len(_ORDER), m))
+
+
+def _describe(doc: str | None, name: str) -> str:
+    """The first paragraph of a docstring on one line."""
+    return " ".join(inspect.cleandoc(doc or name).split("\n\n")[0].split())
 
 
 def _commands() -> dict[str, tuple[Any, Callable[[Any], None], str]]:
     """{name: (config type, run, one-line description)}; a Union type (nested subcommands) is described
     by its module's docstring."""
-    found = [m.name for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_")]
     out: dict[str, tuple[Any, Callable[[Any], None], str]] = {}
-    for mod in sorted(found, key=lambda m: (_ORDER.index(m) if m in _ORDER else len(_ORDER), m)):
+    for mod in _modules():
         module = importlib.import_module(f"{__name__}.{mod}")
         for name, (tp, run) in getattr(module, "COMMANDS", {}).items():
             assert name not in out, f"subcommand {name!r} defined twice"
-            doc = tp.__doc__ if isinstance(tp, type) and tp.__doc__ else (module.__doc__ or name)
-            out[name] = (tp, run, doc.strip().split("\n\n")[0].replace("\n", " "))
+            doc = tp.__doc__ if isinstance(tp, type) and tp.__doc__ else module.__doc__
+            out[name] = (tp, run, _describe(doc, name))
+    return out
+
+
+def _index() -> dict[str, tuple[str, str]]:
+    """{subcommand: (module, one-line description)} read from the CLI modules' source, without importing
+    them: `COMMANDS = {"name": (ConfigType, run), ...}` and ConfigType's docstring (the module's for a Union
+    alias). A module whose COMMANDS is not such a literal is imported instead. Equal to `_commands()`'s
+    names and descriptions (tests/test_cli.py checks it)."""
+    out: dict[str, tuple[str, str]] = {}
+    for mod in _modules():
+        tree = ast.parse((Path(__file__).parent / f"{mod}.py").read_text())
+        classes = {n.name: ast.get_docstring(n) for n in tree.body if isinstance(n, ast.ClassDef)}
+        table = next((n.value for n in tree.body if isinstance(n, ast.Assign) and [getattr(t, "id", None) for t in n.targets] == ["COMMANDS"]), None)
+        literal = isinstance(table, ast.Dict) and all(
+            isinstance(k, ast.Constant) and isinstance(k.value, str) and isinstance(v, ast.Tuple) and v.elts and isinstance(v.elts[0], ast.Name)
+            for k, v in zip(table.keys, table.values))
+        if literal:
+            entries = {k.value: classes.get(v.elts[0].id) or ast.get_docstring(tree) for k, v in zip(table.keys, table.values)}
+        elif table is None:
+            entries = {}
+        else:  # not a literal: ask the module itself
+            module = importlib.import_module(f"{__name__}.{mod}")
+            entries = {name: tp.__doc__ if isinstance(tp, type) and tp.__doc__ else module.__doc__ for name, (tp, _) in module.COMMANDS.items()}
+        for name, doc in entries.items():
+            assert name not in out, f"subcommand {name!r} defined twice"
+            out[name] = (mod, _describe(doc, name))
     return out
 
 
@@ -59,17 +105,80 @@ def _members(tp: Any) -> tuple[type, ...]:
     return (tp,)
 
 
-def main(argv: list[str] | None = None) -> int:
-    cmds = _commands()
-    command = Union[tuple(Annotated[tp, tyro.conf.subcommand(name, description=doc)] for name, (tp, _, doc) in cmds.items())]  # type: ignore[valid-type]
-    cmd = tyro.cli(command, args=argv, prog="ple-jax", description=__doc__.split("\n\n")[0])
-    run = next(fn for tp, fn, _ in cmds.values() if isinstance(cmd, _members(tp)))
+class _StdoutToStderr:
+    """A module loader that runs the wrapped loader's module code with stdout sent to stderr."""
+
+    def __init__(self, loader):
+        self._loader = loader
+
+    def create_module(self, spec):
+        return self._loader.create_module(spec)
+
+    def exec_module(self, module) -> None:
+        with contextlib.redirect_stdout(sys.stderr):
+            self._loader.exec_module(module)
+
+    def __getattr__(self, name: str):  # get_resource_reader, is_package, get_filename, ...
+        return getattr(self._loader, name)
+
+
+class _ChattyImportFinder:
+    """A sys.meta_path finder for `names` only: finds them as the other finders would, with the loader
+    wrapped in _StdoutToStderr."""
+
+    def __init__(self, names: tuple[str, ...]):
+        self.names = frozenset(names)
+
+    def find_spec(self, name: str, path=None, target=None):
+        if name not in self.names:
+            return None
+        for finder in sys.meta_path:
+            if finder is self or not hasattr(finder, "find_spec"):
+                continue
+            spec = finder.find_spec(name, path, target)
+            if spec is not None:
+                if spec.loader is not None:
+                    spec.loader = _StdoutToStderr(spec.loader)
+                return spec
+        return None
+
+
+@contextlib.contextmanager
+def import_chatter_to_stderr(names: tuple[str, ...] = CHATTY_IMPORTS):
+    """While inside, importing one of `names` (for the first time) prints whatever it prints on stderr, not
+    stdout. Costs nothing for a command that never imports them (no eager import of mujoco.mjx)."""
+    finder = _ChattyImportFinder(names)
+    sys.meta_path.insert(0, finder)
     try:
-        run(cmd)
-    except PleInputError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        yield
+    finally:
+        sys.meta_path.remove(finder)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`ple-jax ARGS`: only the module of the named subcommand is imported (`ple-jax --help` imports none,
+    so it needs neither jax nor mujoco); every other subcommand is a field-less stand-in that only carries
+    its name and description to the parser."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    with import_chatter_to_stderr():
+        index = _index()
+        chosen = argv[0] if argv and argv[0] in index else None
+        real = importlib.import_module(f"{__name__}.{index[chosen][0]}").COMMANDS[chosen] if chosen else None
+        types = {name: real[0] if name == chosen else _stand_in(name) for name in index}
+        command = Union[tuple(Annotated[tp, tyro.conf.subcommand(name, description=index[name][1])] for name, tp in types.items())]  # type: ignore[valid-type]
+        cmd = tyro.cli(command, args=argv, prog="ple-jax", description=__doc__.split("\n\n")[0])
+        assert real is not None and isinstance(cmd, _members(real[0])), f"parsed {type(cmd).__name__} for {argv[:1]}"
+        try:
+            real[1](cmd)
+        except PleInputError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
     return 0
+
+
+def _stand_in(name: str) -> type:
+    """A field-less dataclass standing for subcommand `name` in the parser (never run)."""
+    return dataclasses.make_dataclass(f"_{name.replace('-', '_')}_stand_in", [], frozen=True)
 
 
 if __name__ == "__main__":
