@@ -158,3 +158,50 @@ def test_the_command_index_read_from_source_equals_the_modules_commands():
     assert _index() == imported
     assert list(_index()) == list(imported)  # the --help order too
 
+
+ADAPT_TINY = ["--adapt.n-steps", "8", "--adapt.chunk-size", "8", "--adapt.batch-size", "4", "--no-progress"]
+
+
+def _pairs(seed: int, lengths) -> PreferenceLabels:
+    """4 pairs of horizon-8 segments of the toy dataset, labelled 1."""
+    rng = np.random.default_rng(seed)
+    e1, e2 = rng.integers(0, len(lengths), 4), rng.integers(0, len(lengths), 4)
+    s1, s2 = (np.asarray([rng.integers(0, lengths[e] - 8 + 1) for e in e]) for e in (e1, e2))
+    return PreferenceLabels(e1, s1, e2, s2, np.ones(4, np.float32))
+
+
+def test_a_users_z_does_not_depend_on_the_other_users_of_the_label_file(scored_toy, tmp_path, capsys):
+    """ple-jax adapt keys each user's random stream by a stable id of its name (data.labels.user_id): alice's
+    (and bob's) z are the same alone, first, last and in the middle, with users added and removed around them."""
+    from ple_jax.data.d4rl import load_d4rl
+
+    data, run, _ = scored_toy
+    lengths = np.asarray(load_d4rl(data, horizon=8)[0].episodes.lengths)
+    labels = {n: _pairs(i, lengths) for i, n in enumerate(["alice", "bob", "carol", "dave", "erin"])}
+    files = {"alone": ["alice"], "first": ["alice", "bob", "carol"], "last": ["bob", "carol", "dave", "alice"], "middle": ["dave", "alice", "erin"]}
+    z = {}
+    for case, names in files.items():  # 2 users per compiled call: alice also meets other partners within a call
+        save_labels(tmp_path / f"{case}.json", {n: labels[n] for n in names}, horizon=8)
+        assert main(["adapt", "--checkpoint", str(run), "--dataset", str(data), "--labels", str(tmp_path / f"{case}.json"),
+                     "--out", str(tmp_path / f"{case}-ple.json"), "--max-users-per-call", "2", *ADAPT_TINY]) == 0
+        users = json.loads((tmp_path / f"{case}-ple.json").read_text())["users"]
+        assert set(users) == set(names)
+        z[case] = {n: np.asarray(u["z_w"] + u["z_l"]) for n, u in users.items()}
+    for case in ("first", "last", "middle"):
+        np.testing.assert_allclose(z[case]["alice"], z["alone"]["alice"], rtol=0, atol=1e-6, err_msg=case)
+    np.testing.assert_allclose(z["last"]["bob"], z["first"]["bob"], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(z["middle"]["dave"], z["last"]["dave"], rtol=0, atol=1e-6)
+    assert np.abs(z["first"]["alice"] - z["first"]["bob"]).max() > 1e-3  # users do get streams of their own
+
+
+def test_user_names_whose_ids_collide_are_refused_naming_both(scored_toy, tmp_path, capsys):
+    from ple_jax.data.d4rl import load_d4rl
+    from ple_jax.data.labels import user_id
+
+    data, run, _ = scored_toy
+    assert user_id("plumless") == user_id("buckeroo")  # a known CRC-32 collision
+    lengths = np.asarray(load_d4rl(data, horizon=8)[0].episodes.lengths)
+    save_labels(tmp_path / "l.json", {n: _pairs(0, lengths) for n in ("alice", "plumless", "buckeroo")}, horizon=8)
+    bad(capsys, ["adapt", "--checkpoint", str(run), "--dataset", str(data), "--labels", str(tmp_path / "l.json"), "--out", str(tmp_path / "p.json"),
+                 *ADAPT_TINY], r"l\.json: users 'plumless' and 'buckeroo' have the same user id \d+")
+    assert not (tmp_path / "p.json").exists() and not (tmp_path / "p.json.partial").exists()

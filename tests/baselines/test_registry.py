@@ -37,13 +37,21 @@ def test_registry_adapts_every_method_with_a_user_axis(adapted, toy, name):
         assert cost["bytes_per_user"] == 4 * cost["trainable_params_per_user"]  # float32, all of it kept per user
 
 
-def test_one_call_entry_takes_label_dicts_and_episodes(adapted, toy, configs):
-    """adapt(name, pre, {user: labels}, key, data=Episodes) = the method's adapt on the WinnerLoser."""
+def test_one_call_entry_takes_label_dicts_and_episodes(toy, configs):
+    """adapt(name, pre, {user: labels}, key, data=Episodes) = the method's adapt on the WinnerLoser with the
+    users' stable ids (data.labels.user_ids of the names); a user's z is the same without the other user."""
+    from ple_jax.data.labels import user_ids
+
     pre, data, pairs, labels, _ = toy
     cfg = configs["ple"]
     state = adapt("ple", pre, labels, jax.random.PRNGKey(1), data=data.episodes, **cfg)
-    np.testing.assert_allclose(np.asarray(state.z_w), np.asarray(adapted["ple"][1].z_w), atol=1e-6)
+    method = METHODS["ple"](**cfg)
+    by_name = method.adapt(pre, data, pairs, jax.random.PRNGKey(1), user_ids=user_ids(list(labels)))
+    np.testing.assert_allclose(np.asarray(state.z_w), np.asarray(by_name.z_w), atol=1e-6)
     assert as_pairs(labels).valid.shape == pairs.valid.shape
+    alone = adapt("ple", pre, {"user1": labels["user1"]}, jax.random.PRNGKey(1), data=data, **cfg)
+    np.testing.assert_allclose(np.asarray(alone.z_w[0]), np.asarray(state.z_w[1]), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(alone.z_l[0]), np.asarray(state.z_l[1]), rtol=0, atol=1e-6)
 
 
 def test_bad_method_names_and_labels_are_refused(toy):

@@ -32,10 +32,13 @@ def test_adapt_equals_the_library_and_shows_plans_from_dataset_states(make_serve
     uid = store.user_id("dana")
     p = store.labelled_pairs(uid)
     assert doc["n_labels"] == 5
-    # known answer: the library's own preference inversion on the same labels, user id and seed
+    # known answer: the library's own preference inversion on the same labels, seed and user id: the stable id of
+    # the name (data.labels.user_id, as `ple-jax adapt` keys users), not the database's registration order
+    from ple_jax.data.labels import user_id
+
     labels = PreferenceLabels(*(jnp.asarray(p[k]) for k in ("episode_1", "start_1", "episode_2", "start_2")), label=jnp.asarray(p["label"]))
     state, hist = adapt_users(backend.adapter, backend.pre.params, backend.data.diffused, pad_pairs(labels, backend.cfg.pairs),
-                              jnp.asarray([uid]), jax.random.PRNGKey(backend.cfg.seed), progress=False)
+                              jnp.asarray([user_id("dana")]), jax.random.PRNGKey(backend.cfg.seed), progress=False)
     np.testing.assert_allclose(doc["z_w"], np.asarray(state.z_w[0]), atol=1e-6)
     np.testing.assert_allclose(doc["z_l"], np.asarray(state.z_l[0]), atol=1e-6)
     assert doc["final_loss"] == float(hist[-1, 0])
@@ -112,13 +115,14 @@ def test_survey_with_a_baseline_method_uses_its_model_and_the_persons_labels(mak
     from ple_jax.diffusion import null_eps
     from ple_jax.label.backend import pad_pairs
 
-    calls = []
+    calls, ids = [], []
 
     class NullBaseline:
         name = "guided"
 
-        def adapt(self, pre, data, pairs, key):
+        def adapt(self, pre, data, pairs, key, user_ids=None):
             calls.append(pairs)
+            ids.append(np.asarray(user_ids).tolist())
             return {"w": jnp.zeros((pairs.valid.shape[0], 1))}
 
         def eval_state(self, state):
@@ -145,6 +149,9 @@ def test_survey_with_a_baseline_method_uses_its_model_and_the_persons_labels(mak
         del backend._baselines["guided"]
         backend._baseline_state.clear()
     assert len(calls) == 1  # adapted once for this adaptation, reused by the second item
+    from ple_jax.data.labels import user_id
+
+    assert ids == [[user_id("finn")]]  # the person's stable id keys the baseline's random stream too
     p = store.labelled_pairs(store.user_id("finn"))
     from ple_jax.data.labels import PreferenceLabels
 

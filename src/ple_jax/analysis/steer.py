@@ -110,7 +110,7 @@ def steer_report(pre, episodes, people: dict, task: str, cfg: SteerConfig = Stee
     episode_utility: {top, bottom, all}, z_distance}}} (see the module docstring)."""
     from ple_jax.adapt import adapt_users, anchors_for, make_adapt
     from ple_jax.analysis.latent import episode_embeddings
-    from ple_jax.data.labels import to_winner_loser
+    from ple_jax.data.labels import to_winner_loser, user_ids
     from ple_jax.label.backend import make_chain_sampler, random_dataset_states
     from ple_jax.label.people import panel, person_utility, standardiser
     from ple_jax.pretrain import prepare_data
@@ -145,7 +145,9 @@ def steer_report(pre, episodes, people: dict, task: str, cfg: SteerConfig = Stee
     both = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([jnp.asarray(a), jnp.asarray(b)]), labelled, clean)
     progress(f"inverting {len(names)} people's PLEs and their clean-pair PLEs ({cfg.adapt.n_steps} steps)")
     adapter = make_adapt(cfg.adapt, pre.trainer.planner, pre.trainer.schedule)
-    state, _ = adapt_users(adapter, pre.params, prepared.diffused, both, jnp.arange(2 * len(names)), jax.random.PRNGKey(cfg.seed), progress=False,
+    # rows keyed by stable ids of the names (a person's own row and its clean-pair row), not by their position
+    ids = user_ids([*names, *(f"{nm} (clean pairs)" for nm in names)], "steer_report")
+    state, _ = adapt_users(adapter, pre.params, prepared.diffused, both, jnp.asarray(ids), jax.random.PRNGKey(cfg.seed), progress=False,
                            anchors=anchors_for(cfg.adapt, pre.trainer.planner, pre.params, prepared.context))
     z_w_all, z_l_all = np.asarray(state.z_w), np.asarray(state.z_l)
 

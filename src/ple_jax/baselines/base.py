@@ -3,13 +3,15 @@ evaluation are written once (the contract, stated here).
 
     class Method(Protocol):
         name: str
-        adapt(pre, data, pairs, key) -> state      # pytree, every leaf with a leading user axis [U, ...]
+        adapt(pre, data, pairs, key, user_ids=None) -> state  # pytree, every leaf with a leading user axis [U, ...]
         agent(pre, state)            -> evaluate Agent for the U users of `state`
         eval_state(state)            -> what run_evaluation vmaps over (the state without its metrics)
         cost(state)                  -> {"trainable_params_per_user": int, "bytes_per_user": int, ...}
 
 pre: pretrain.Pretrained · data: BaselineData (the labelled dataset, normalised for the diffusion
-methods and in env units for PT+IQL; `make_data(pre, episodes)`) · pairs: WinnerLoser [U, N].
+methods and in env units for PT+IQL; `make_data(pre, episodes)`) · pairs: WinnerLoser [U, N] · user_ids [U] int:
+the users' stable ids (data.labels.user_ids of their names) keying each user's random stream, so a user's
+result does not depend on the other rows; None keys them by row (0 … U−1), for callers without names.
 
 `METHODS[name](**config)` builds a method: "ple" (preference inversion), "diffuser" (the pretrained
 planner, unadapted), "guided" (Bradley–Terry reward model + classifier guidance), "dpo" (Diffusion-DPO,
@@ -64,7 +66,7 @@ def make_data(pre: Any, episodes: Episodes, terminated=None) -> BaselineData:
 class Method(Protocol):
     name: str
 
-    def adapt(self, pre: Any, data: BaselineData, pairs: WinnerLoser, key: PRNGKey) -> Any: ...
+    def adapt(self, pre: Any, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> Any: ...
 
     def agent(self, pre: Any, state: Any) -> Any: ...
 
@@ -113,20 +115,26 @@ def as_pairs(labels: WinnerLoser | list[PreferenceLabels] | dict[str, Preference
     return to_winner_loser(labels)
 
 
-def adapt(method: str | Method, pre: Any, labels, key: PRNGKey, *, data: BaselineData | Episodes, **cfg) -> Any:
+def adapt(method: str | Method, pre: Any, labels, key: PRNGKey, *, data: BaselineData | Episodes, user_ids: Array | None = None,
+          **cfg) -> Any:
     """Adapt every user of `labels` with one method -> state (leaves [U, ...]).
 
     pre: pretrain.Pretrained · labels: WinnerLoser [U, N], [PreferenceLabels] or {user: PreferenceLabels} ·
     data: the dataset the labels index (BaselineData, or Episodes to be normalised here) ·
-    cfg: the method's config keywords (e.g. dpo=DPOConfig(n_steps=500)).
+    user_ids [U]: each user's stable id (default: data.labels.user_ids of the names of a {user: labels}
+    dict, else the row) · cfg: the method's config keywords (e.g. dpo=DPOConfig(n_steps=500)).
     """
+    from ple_jax.data.labels import user_ids as ids_of
+
     m = get_method(method, **cfg)
     if isinstance(data, Episodes):
         data = make_data(pre, data)
+    if user_ids is None and isinstance(labels, dict):
+        user_ids = ids_of(list(labels))
     pairs = as_pairs(labels)
     counts = np.asarray(pairs.valid).sum(-1)
     require(bool((counts > 0).all()), f"labels: users {np.flatnonzero(counts == 0)[:5].tolist()} have no decided pair (all ties or none)")
-    return m.adapt(pre, data, pairs, key)
+    return m.adapt(pre, data, pairs, key, user_ids)
 
 
 def num_users(state: Any) -> int:

@@ -30,13 +30,21 @@ from ple_jax.baselines.reward_model import GuidanceConfig, RewardConfig, RewardM
 from ple_jax.config import AdaptConfig, SampleConfig
 from ple_jax.data.labels import WinnerLoser
 from ple_jax.diffusion.sampling import null_eps, ple_guided_eps
+from ple_jax.errors import require
 from ple_jax.types import Array, Params, PRNGKey
 
 EpsFn = Callable[[Array, Array], Array]
 
 
-def _ids(pairs: WinnerLoser) -> Array:
-    return jnp.arange(pairs.valid.shape[0], dtype=jnp.int32)
+def _ids(pairs: WinnerLoser, user_ids: Array | None = None) -> Array:
+    """[U] int32 ids keying each user's random stream: the caller's (data.labels.user_ids of the users'
+    names, so a user's result does not depend on the other rows), else the row index."""
+    u = pairs.valid.shape[0]
+    if user_ids is None:
+        return jnp.arange(u, dtype=jnp.int32)
+    ids = jnp.asarray(user_ids, jnp.int32)
+    require(ids.shape == (u,), f"user_ids must be [U]=({u},), got shape {ids.shape}")
+    return ids
 
 
 # ---------------------------------------------------------------- states (all leaves [U, ...])
@@ -124,16 +132,16 @@ class PLEMethod(_DiffusionMethod):
     progress: bool = True
     name: str = "ple"
 
-    def program(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey) -> Program:
+    def program(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> Program:
         adapter = make_adapt(self.adapt_cfg, pre.trainer.planner, pre.trainer.schedule)
-        ids = _ids(pairs)
+        ids = _ids(pairs, user_ids)
         anchors = check_anchors(self.adapt_cfg, anchors_for(self.adapt_cfg, pre.trainer.planner, pre.params, data.prepared.context), adapter.d_e)
         adata = AdaptData(diffused=data.prepared.diffused, pairs=pairs, user_ids=ids, anchors=anchors)
         return Program(adapter.adapt_chunk, adapter.init(key, ids, None, anchors), (pre.params, adata, key), self.adapt_cfg.n_steps,
                        self.adapt_cfg.chunk_size, False, "adapt[ple]")
 
-    def adapt(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey) -> PLEState:
-        state, metrics = self.program(pre, data, pairs, key).run(int(pairs.valid.shape[0]), self.progress)
+    def adapt(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> PLEState:
+        state, metrics = self.program(pre, data, pairs, key, user_ids).run(int(pairs.valid.shape[0]), self.progress)
         return PLEState(state.z_w, state.z_l, metrics)
 
     def eps_builder(self, pre):
@@ -161,8 +169,8 @@ class DiffuserMethod(_DiffusionMethod):
     sample: SampleConfig = SampleConfig()
     name: str = "diffuser"
 
-    def adapt(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey) -> DiffuserState:
-        ids = _ids(pairs)
+    def adapt(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> DiffuserState:
+        ids = _ids(pairs, user_ids)
         return DiffuserState(ids, {"time/chunk_s": jnp.zeros((int(ids.shape[0]), 1))})
 
     def eps_builder(self, pre):
@@ -189,14 +197,14 @@ class GuidedMethod(_DiffusionMethod):
     def model(self) -> RewardModel:
         return RewardModel(StepReward(tuple(self.reward.hidden)))
 
-    def program(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey) -> Program:
+    def program(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> Program:
         mcfg = pre.trainer.model_cfg
         _, init, chunk = make_reward_trainer(self.reward, mcfg.horizon, mcfg.transition_dim)
-        return Program(chunk, init(key, _ids(pairs)), (data.prepared.diffused, pairs), self.reward.n_steps, self.reward.chunk_size,
+        return Program(chunk, init(key, _ids(pairs, user_ids)), (data.prepared.diffused, pairs), self.reward.n_steps, self.reward.chunk_size,
                        True, "adapt[guided]")
 
-    def adapt(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey) -> GuidedState:
-        state, metrics = self.program(pre, data, pairs, key).run(int(pairs.valid.shape[0]), self.progress)
+    def adapt(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> GuidedState:
+        state, metrics = self.program(pre, data, pairs, key, user_ids).run(int(pairs.valid.shape[0]), self.progress)
         return GuidedState(state.params, metrics)
 
     def eps_builder(self, pre):
@@ -220,10 +228,10 @@ def _lead(tree) -> int:
     return int(jax.tree_util.tree_leaves(tree)[0].shape[0])
 
 
-def _dpo_program(pre, data: BaselineData, pairs, key, cfg: DPOConfig, transform, init_trainable, desc: str) -> Program:
+def _dpo_program(pre, data: BaselineData, pairs, key, cfg: DPOConfig, transform, init_trainable, desc: str, user_ids=None) -> Program:
     init, chunk = make_dpo_trainer(cfg, pre.trainer.planner, pre.trainer.schedule, transform, init_trainable)
     base = pre.params["unet"]
-    return Program(chunk, init(key, base, _ids(pairs)), (base, data.prepared.diffused, pairs), cfg.n_steps, cfg.chunk_size, True, desc)
+    return Program(chunk, init(key, base, _ids(pairs, user_ids)), (base, data.prepared.diffused, pairs), cfg.n_steps, cfg.chunk_size, True, desc)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -235,11 +243,11 @@ class DPOMethod(_DiffusionMethod):
     progress: bool = True
     name: str = "dpo"
 
-    def program(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey) -> Program:
-        return _dpo_program(pre, data, pairs, key, self.dpo, full_transform, full_init, "adapt[dpo]")
+    def program(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> Program:
+        return _dpo_program(pre, data, pairs, key, self.dpo, full_transform, full_init, "adapt[dpo]", user_ids)
 
-    def adapt(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey) -> DPOState:
-        state, metrics = self.program(pre, data, pairs, key).run(int(pairs.valid.shape[0]), self.progress)
+    def adapt(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> DPOState:
+        state, metrics = self.program(pre, data, pairs, key, user_ids).run(int(pairs.valid.shape[0]), self.progress)
         return DPOState(state.trainable, metrics)
 
     def eps_builder(self, pre):
@@ -261,13 +269,13 @@ class LoRAMethod(_DiffusionMethod):
     progress: bool = True
     name: str = "lora"
 
-    def program(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey) -> Program:
+    def program(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> Program:
         rank = self.rank
         init_trainable = lambda k, base: lora_lib.init_lora(k, base, rank)
-        return _dpo_program(pre, data, pairs, key, self.dpo, lora_lib.lora_transform(self.alpha, rank), init_trainable, "adapt[lora]")
+        return _dpo_program(pre, data, pairs, key, self.dpo, lora_lib.lora_transform(self.alpha, rank), init_trainable, "adapt[lora]", user_ids)
 
-    def adapt(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey) -> LoRAState:
-        state, metrics = self.program(pre, data, pairs, key).run(int(pairs.valid.shape[0]), self.progress)
+    def adapt(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> LoRAState:
+        state, metrics = self.program(pre, data, pairs, key, user_ids).run(int(pairs.valid.shape[0]), self.progress)
         return LoRAState(state.trainable, metrics)
 
     def merged(self, params: Params, adapters: Params) -> Params:
@@ -322,7 +330,7 @@ class PTIQLMethod:
         pt = (self.pt or PTConfig()).replace(obs_dim=ep.obs_dim, act_dim=ep.act_dim, query_len=pre.trainer.model_cfg.horizon)
         return pt.validate(), (self.iql or IQLConfig()).validate()
 
-    def adapt(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey) -> PTIQLState:
+    def adapt(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> PTIQLState:
         import time
 
         import numpy as np
@@ -332,7 +340,7 @@ class PTIQLMethod:
 
         pt_cfg, iql_cfg = self.configs(pre, data)
         ep = data.episodes
-        ids = _ids(pairs)
+        ids = _ids(pairs, user_ids)
         u = int(ids.shape[0])
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(ids)
         pt_keys = jax.vmap(lambda k: jax.random.fold_in(k, 0))(keys)

@@ -89,8 +89,9 @@ def _check_static(c: Ablate) -> None:
     c.sample.validate()
 
 
-def _adapt_rows(c: Ablate, pre, data, pairs, key) -> tuple:
-    """-> (rows [{prior, seed, n_adapt, last_chunk_loss, paired_loss}], z_w [R, d_e], z_l [R, d_e], wall seconds)."""
+def _adapt_rows(c: Ablate, pre, data, pairs, key, ids) -> tuple:
+    """ids [1]: the user's stable id (data.labels.user_ids) -> (rows [{prior, seed, n_adapt, last_chunk_loss,
+    paired_loss}], z_w [R, d_e], z_l [R, d_e], wall seconds)."""
     import numpy as np
 
     import jax
@@ -100,7 +101,6 @@ def _adapt_rows(c: Ablate, pre, data, pairs, key) -> tuple:
     from ple_jax.parallel.sweep import product_grid, sweep_adapt
 
     planner, schedule = pre.trainer.planner, pre.trainer.schedule
-    ids = np.zeros((1,), np.int32)
     rows, zw, zl = [], [], []
     t0 = time.perf_counter()
     sweeps = [(c.n_adapt, list(c.priors))] + [(n, [c.adapt.prior]) for n in c.n_adapt_sweep if n != c.n_adapt]
@@ -129,7 +129,7 @@ def run_ablate(c: Ablate) -> dict:
     from ple_jax.baselines.base import make_data
     from ple_jax.checkpoint import write_json_atomic
     from ple_jax.cli.compare import _finite_or_none, labels_for, preflight, utility_entry
-    from ple_jax.data.labels import to_winner_loser
+    from ple_jax.data.labels import to_winner_loser, user_ids
     from ple_jax.evaluate.agents import diffusion_agent, ple_eps_builder, ple_states
     from ple_jax.evaluate.results import user_summary
     from ple_jax.evaluate.sweep import EvalConfig, run_evaluation
@@ -149,7 +149,7 @@ def run_ablate(c: Ablate) -> dict:
 
     pre = load_pretrained(c.checkpoint, c.step)
     data = make_data(pre, d4rl.episodes, d4rl.terminated)
-    adapt_rows, zw, zl, adapt_s = _adapt_rows(c, pre, data, pairs, jax.random.PRNGKey(c.seed))
+    adapt_rows, zw, zl, adapt_s = _adapt_rows(c, pre, data, pairs, jax.random.PRNGKey(c.seed), user_ids(list(labels), source))
     main_rows = [i for i, r in enumerate(adapt_rows) if r["n_adapt"] == c.n_adapt]
     rows = [dict(adapt_rows[i], u=float(u)) for i in main_rows for u in c.u]
     # the N_adapt sweep at the default u; its point at --n-adapt is in the main grid unless u is not swept there

@@ -184,7 +184,7 @@ def run_compare(c: Compare) -> dict:
 
     from ple_jax.baselines.base import METHODS, make_data, timing_summary
     from ple_jax.checkpoint import write_json_atomic
-    from ple_jax.data.labels import to_winner_loser
+    from ple_jax.data.labels import to_winner_loser, user_ids
     from ple_jax.evaluate.results import write_results
     from ple_jax.evaluate.sweep import EvalConfig, results_from_run, run_evaluation
     from ple_jax.evaluate.tasks import task_reference
@@ -195,6 +195,7 @@ def run_compare(c: Compare) -> dict:
     episodes = d4rl.episodes
     labels, label_source = labels_for(c, episodes, horizon)
     names = list(labels)
+    ids = user_ids(names, label_source)  # [U]: a user's adaptation and evaluation noise are keyed by its name, not its row
     pairs = to_winner_loser([labels[n] for n in names])
     counts = np.asarray(pairs.valid).sum(-1)
     require(bool((counts > 0).all()), f"{label_source}: users {[names[i] for i in np.flatnonzero(counts == 0)]} have no decided pair")
@@ -220,11 +221,11 @@ def run_compare(c: Compare) -> dict:
         print(f"== {name}: adapting {len(names)} users", flush=True)
         method = METHODS[name](**configs[name])
         t0 = time.perf_counter()
-        state = method.adapt(pre, data, pairs, jax.random.fold_in(key, METHOD_NAMES.index(name)))
+        state = method.adapt(pre, data, pairs, jax.random.fold_in(key, METHOD_NAMES.index(name)), user_ids=ids)
         jax.block_until_ready(jax.tree_util.tree_leaves(method.eval_state(state)))
         adapt_s = time.perf_counter() - t0
         agent = method.agent(pre, state) if name == "pt_iql" else method.agent(pre, state, c.replan_every)
-        run = run_evaluation(env, agent, method.eval_state(state), eval_cfg, criteria=criteria)
+        run = run_evaluation(env, agent, method.eval_state(state), eval_cfg, criteria=criteria, user_ids=ids)
         doc = results_from_run(run, names, task, name, reference, eval_cfg, config={"checkpoint": str(c.checkpoint), "labels": label_source,
                                "method": _jsonable(configs[name])}, n_query=c.n_query or None)
         write_results(out / "results" / f"{name}.json", doc)

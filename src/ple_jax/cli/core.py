@@ -35,7 +35,10 @@ class Pretrain:
 
 @dataclasses.dataclass(frozen=True)
 class Adapt:
-    """Preference inversion for every user of a label file, in one compiled call."""
+    """Preference inversion for every user of a label file, in one compiled call.
+
+    Each user's random stream is keyed by a stable id of its name (data.labels.user_id), so a user's z does
+    not change when other users are added to, removed from or reordered in the label file."""
 
     checkpoint: Path
     dataset: Path
@@ -95,7 +98,7 @@ def run_adapt(c: Adapt) -> None:
     from ple_jax.adapt import adapt_users, anchors_for, make_adapt
     from ple_jax.parallel import user_mesh
     from ple_jax.checkpoint import write_json_atomic
-    from ple_jax.data.labels import load_labels, to_winner_loser, validate_labels
+    from ple_jax.data.labels import load_labels, to_winner_loser, user_ids, validate_labels
     from ple_jax.pretrain import load_pretrained, prepare_data
 
     c.adapt.validate()
@@ -107,6 +110,7 @@ def run_adapt(c: Adapt) -> None:
     for name, lab in users.items():
         validate_labels(lab, np.asarray(episodes.lengths), horizon, f"{c.labels} users.{name}")
     names = list(users)
+    ids = user_ids(names, str(c.labels))  # [U]: each user's random stream is keyed by its name, not its row
     require(c.resume_group > 0, f"--resume-group must be > 0, got {c.resume_group}")
     data = prepare_data(episodes, mcfg, pre.normalizer)
     adapter = make_adapt(c.adapt, pre.trainer.planner, pre.trainer.schedule)
@@ -115,7 +119,7 @@ def run_adapt(c: Adapt) -> None:
     partial = _PartialAdapt(Path(str(c.out) + ".partial"), {
         "checkpoint": str(Path(c.checkpoint).absolute()), "checkpoint_step": pre.step, "dataset": str(Path(c.dataset).absolute()),
         "labels_sha256": hashlib.sha256(Path(c.labels).read_bytes()).hexdigest(), "adapt": to_dict(c.adapt), "seed": c.seed,
-        "users": len(names), "resume_group": c.resume_group,
+        "users": len(names), "resume_group": c.resume_group, "user_ids": "labels.user_id(name)",
     })
     key = jax.random.PRNGKey(c.seed)
     mesh = user_mesh() if jax.device_count() > 1 else None  # users sharded over every local device
@@ -126,7 +130,7 @@ def run_adapt(c: Adapt) -> None:
     for g, rows in enumerate(groups):
         if g in done:
             continue
-        st, h = adapt_users(adapter, pre.params, data.diffused, jax.tree_util.tree_map(lambda a: a[rows], pairs), jnp.asarray(rows),
+        st, h = adapt_users(adapter, pre.params, data.diffused, jax.tree_util.tree_map(lambda a: a[rows], pairs), jnp.asarray(ids[rows]),
                             key, c.max_users_per_call, c.progress, mesh=mesh, anchors=anchors)
         partial.save(g, np.asarray(st.z_w), np.asarray(st.z_l), np.asarray(h[-1]))
     parts = [partial.load(g) for g in range(len(groups))]

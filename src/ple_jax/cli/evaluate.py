@@ -97,6 +97,7 @@ def run_evaluate(c: Evaluate) -> dict:
 
     from ple_jax import checkpoint as ckpt
     from ple_jax.cli.core import load_ple
+    from ple_jax.data.labels import user_ids
     from ple_jax.evaluate.agents import diffusion_agent, null_eps_builder, ple_eps_builder, ple_states, policy_agent
     from ple_jax.evaluate.results import write_results
     from ple_jax.evaluate.sweep import EvalConfig, measure_reference, results_from_run, run_evaluation
@@ -155,7 +156,9 @@ def run_evaluate(c: Evaluate) -> dict:
     if expert_fn is not None:
         reference = measure_reference(env, policy_agent(expert_fn, name="expert"), cfg.replace(keep_episodes=0))
         print(f"measured reference: random {reference.random:.1f}, expert {reference.expert:.1f}")
-    run = run_evaluation(env, agent, states, cfg, n_users=len(names) if states is None else None, criteria=criteria)
+    # each user's sampling noise keyed by a stable id of its name (as in compare), not by its place in --users / the PLE file
+    run = run_evaluation(env, agent, states, cfg, n_users=len(names) if states is None else None, criteria=criteria,
+                         user_ids=user_ids(names, str(c.ple)))
     config = {
         "checkpoint": str(c.checkpoint),
         "checkpoint_step": pre.step,

@@ -10,6 +10,10 @@ Label file (`ple_jax.labels/1`)::
 file, ignored by preference inversion). User names are non-empty and unique (a name given twice is
 refused, not silently merged). Segments index the episodes of the dataset the labels were
 made on; `validate_labels` checks every index before any work starts.
+
+A user's random stream (z initialisation, minibatches) is keyed by `user_id(name)`, a stable id of the
+name, never by the user's position in a file: adding, removing or reordering other users leaves a user's
+result unchanged. `user_ids(names)` refuses two names whose ids collide.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +33,27 @@ from ple_jax.types import Array
 
 FORMAT = "ple_jax.labels/1"
 PAIR_KEYS = ("episode_1", "start_1", "episode_2", "start_2", "label")
+
+
+def user_id(name: str) -> int:
+    """The stable id of a user name, in [0, 2^31): CRC-32 of its UTF-8 bytes with the top bit cleared.
+
+    The same in every process and on every machine (unlike Python's salted hash()), and the key the
+    labelling app has drawn each person's query pairs with since it was written (label/backend.py), so
+    its pairs are unchanged. 31 bits fit the int32 user ids that jax.random.fold_in takes."""
+    return zlib.crc32(name.encode("utf-8")) & 0x7FFFFFFF
+
+
+def user_ids(names, source: str = "labels") -> np.ndarray:
+    """[U] int32: user_id of each name; PleInputError naming both names if two different names collide."""
+    seen: dict[int, str] = {}
+    out = []
+    for name in names:
+        i = user_id(name)
+        other = seen.setdefault(i, name)
+        require(other == name, f"{source}: users {other!r} and {name!r} have the same user id {i} (a hash of the name); rename one of them")
+        out.append(i)
+    return np.asarray(out, np.int32)
 
 
 @struct.dataclass

@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
-import zlib
 import threading
 import time
 from pathlib import Path
@@ -22,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ple_jax.config import AdaptConfig, SampleConfig
-from ple_jax.data.labels import WinnerLoser, to_winner_loser, PreferenceLabels
+from ple_jax.data.labels import WinnerLoser, to_winner_loser, PreferenceLabels, user_id
 from ple_jax.errors import require
 from ple_jax.label.render import TASKS, BodyRenderer, infer_task
 
@@ -182,7 +181,7 @@ class LabelBackend:
     def make_pairs(self, name: str, first: int, n: int):
         """Pairs first … first+n−1 of person `name`: PT's sampler (data/teacher.py) keyed by the name, so a
         pair depends only on (seed, name, position). One compiled program (cfg.pairs pairs per call)."""
-        key = jax.random.fold_in(jax.random.PRNGKey(self.cfg.seed), zlib.crc32(name.encode()) & 0x7FFFFFFF)
+        key = jax.random.fold_in(jax.random.PRNGKey(self.cfg.seed), user_id(name))
         out = [[] for _ in range(4)]
         for lo in range(first, first + n, self.cfg.pairs):
             q = self._pairs(key, jnp.asarray(self.lengths), jnp.asarray(lo, jnp.int32))
@@ -203,7 +202,8 @@ class LabelBackend:
     # ----- adaptation -----
 
     def adapt(self, user_id: int, labels: PreferenceLabels) -> tuple[np.ndarray, np.ndarray, float, float]:
-        """Preference inversion for one person -> (z_w [d_e], z_l [d_e], final loss, seconds)."""
+        """Preference inversion for one person -> (z_w [d_e], z_l [d_e], final loss, seconds). user_id keys the
+        person's random stream: the server passes data.labels.user_id(name), as `ple-jax adapt` does."""
         from ple_jax.adapt import adapt_users
 
         pairs = pad_pairs(labels, self.cfg.pairs)
@@ -263,7 +263,7 @@ class LabelBackend:
                 rows.append(self.generate(z_w, z_l, [m], start[None], key)[0])
             else:
                 require(labels is not None, f"survey: method {m!r} needs the person's labels")
-                rows.append(self.generate_baseline(m, self.baseline_state(m, adaptation_id, labels), start, key))
+                rows.append(self.generate_baseline(m, self.baseline_state(m, adaptation_id, labels, user_id), start, key))
         return int(ep[0]), int(t[0]), methods, np.stack(rows)
 
     # ----- baselines (ple_jax.baselines) -----
@@ -275,8 +275,9 @@ class LabelBackend:
             self._baselines[name] = get_method(name, sample=self.cfg.sample, progress=False)
         return self._baselines[name]
 
-    def baseline_state(self, name: str, adaptation_id: int, labels: PreferenceLabels):
-        """One person's state of a baseline method (leading user axis removed), adapted on their labels."""
+    def baseline_state(self, name: str, adaptation_id: int, labels: PreferenceLabels, user_id: int = 0):
+        """One person's state of a baseline method (leading user axis removed), adapted on their labels with
+        their random stream (user_id: data.labels.user_id of their name)."""
         k = (adaptation_id, name)
         if k not in self._baseline_state:
             from ple_jax.baselines.base import BaselineData
@@ -284,7 +285,8 @@ class LabelBackend:
             m = self.baseline_method(name)
             pairs = pad_pairs(labels, self.cfg.pairs)
             with self._lock:
-                state = m.adapt(self.pre, BaselineData(self.data, self.episodes), pairs, jax.random.PRNGKey(self.cfg.seed))
+                state = m.adapt(self.pre, BaselineData(self.data, self.episodes), pairs, jax.random.PRNGKey(self.cfg.seed),
+                                user_ids=np.asarray([user_id], np.int32))
                 self._baseline_state[k] = jax.tree_util.tree_map(lambda a: a[0], m.eval_state(state))
         return self._baseline_state[k]
 

@@ -32,6 +32,7 @@ import numpy as np
 from flask import Flask, Response, jsonify, request, send_from_directory
 from werkzeug.exceptions import HTTPException
 
+from ple_jax.data.labels import user_id
 from ple_jax.errors import PleInputError
 from ple_jax.label.store import CHOICES, Conflict, LabelStore, NotFound
 
@@ -180,7 +181,7 @@ def create_app(store: LabelStore, backend) -> Flask:
                 raise Conflict("label some pairs before adapting")
             labels = PreferenceLabels(p["episode_1"], p["start_1"], p["episode_2"], p["start_2"], p["label"])
             try:
-                z_w, z_l, loss, secs = backend.adapt(uid, labels)
+                z_w, z_l, loss, secs = backend.adapt(user_id(name), labels)  # keyed by the name, not the registration order
             except PleInputError as e:
                 raise Conflict(str(e)) from None
             aid = store.add_adaptation(uid, int(p["label"].size), z_w, z_l, loss, secs)
@@ -202,7 +203,7 @@ def create_app(store: LabelStore, backend) -> Flask:
             p = store.labelled_pairs(uid, first=int(a["n_labels"]))  # the labels that adaptation used
             labels = PreferenceLabels(p["episode_1"], p["start_1"], p["episode_2"], p["start_2"], p["label"])
             try:
-                ep, t, methods, obs = backend.survey(json.loads(a["z_w"]), json.loads(a["z_l"]), uid, n, int(a["id"]), labels)
+                ep, t, methods, obs = backend.survey(json.loads(a["z_w"]), json.loads(a["z_l"]), user_id(name), n, int(a["id"]), labels)
             except PleInputError as e:
                 raise Conflict(str(e)) from None
             item = store.add_survey_item(uid, int(a["id"]), ep, t, methods, np.round(obs, 5).tolist())
