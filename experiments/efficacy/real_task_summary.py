@@ -52,10 +52,11 @@ def main() -> None:
         "ple": ple,  # the contrastive-simplex extension
         "ple_paper": paper,  # the paper's objective (reference)
         "diffuser": diffuser,
+        "selected": {s: json.loads((res / f"select-seed{s}.json").read_text())["best"] for s in seeds if (res / f"select-seed{s}.json").is_file()},
         "ple_minus_diffuser": (statistics.mean(ple) - statistics.mean(diffuser)) if ple else None,
         "dataset_return": dataset_return,
         "imitation": imitation,
-        "command": f"TASK={a.task} experiments/efficacy/real_task.sh data pretrain imitation control summary",
+        "command": f"TASK={a.task} experiments/efficacy/real_task.sh data pretrain imitation select control summary",
     }
     (EFF / f"{name}.json").write_text(json.dumps(out, indent=1) + "\n")
     imit_path = EFF / "imitation.json"
