@@ -1,6 +1,7 @@
 """The ple-jax CLI end to end on a toy HDF5 dataset, and its bad-input contract (exit 2, one clear line, nothing overwritten)."""
 
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -120,8 +121,9 @@ def _cli(*args: str):
 
 def test_stdout_is_only_the_commands_own_output(scored_toy):
     """`ple-jax data info FILE > info.json` writes JSON, and a command that imports mujoco.mjx (demo, through
-    the MJX envs) prints mjx's import notices ("Failed to import warp: ...") on stderr, never stdout."""
-    import importlib.util
+    the MJX envs) keeps mjx's import notice ("Failed to import warp: ...", printed on stdout) off stdout."""
+    import subprocess
+    import sys
 
     from ple_jax.data.build import dataset_info
 
@@ -129,12 +131,32 @@ def test_stdout_is_only_the_commands_own_output(scored_toy):
     assert info.returncode == 0, info.stderr
     assert json.loads(info.stdout) == json.loads(json.dumps(dataset_info(scored_toy[0])))  # all of stdout is the JSON
     assert json.loads(info.stdout)["num_episodes"] == 40
+    plain = subprocess.run([sys.executable, "-c", "import mujoco.mjx"], capture_output=True, text=True, timeout=300)
     demo = _cli("demo", "--help")
     assert demo.returncode == 0, demo.stderr
     assert demo.stdout.startswith("usage: ple-jax demo"), demo.stdout[:300]
-    assert "Failed to import" not in demo.stdout
-    if importlib.util.find_spec("warp") is None:  # mjx did print its notice, on stderr
-        assert "Failed to import warp" in demo.stderr, demo.stderr
+    notices = [l for l in plain.stdout.splitlines() if l.startswith("Failed to import")]  # what mjx prints here when imported
+    import importlib.util
+
+    assert notices or importlib.util.find_spec("warp") is not None, plain.stdout  # without warp, mjx does print them
+    assert not any(l in demo.stdout for l in notices)
+    assert not any(l in demo.stderr for l in notices)  # "optional package not installed": dropped, not one more stderr line
+
+
+def test_import_chatter_goes_to_stderr_less_the_optional_package_notices(tmp_path, monkeypatch, capsys):
+    """import_chatter_to_stderr runs a chatty module's import with its prints sent to stderr, dropping only the
+    notices that an optional package (warp) is not installed."""
+    from ple_jax.cli import import_chatter_to_stderr
+
+    (tmp_path / "chatty_fixture_mod.py").write_text(
+        "print(\"Failed to import warp: No module named 'warp'\")\nprint('chatty: a real diagnostic')\nVALUE = 3\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with import_chatter_to_stderr(("chatty_fixture_mod",)):
+        import chatty_fixture_mod
+    assert chatty_fixture_mod.VALUE == 3
+    out, err = capsys.readouterr()
+    assert out == "" and err == "chatty: a real diagnostic\n"
+    monkeypatch.delitem(sys.modules, "chatty_fixture_mod")
 
 
 def test_top_level_help_imports_no_heavy_module():

@@ -22,7 +22,9 @@ import contextlib
 import dataclasses
 import importlib
 import inspect
+import io
 import pkgutil
+import re
 import sys
 import typing
 from pathlib import Path
@@ -37,8 +39,11 @@ _ORDER = ("core", "data", "evaluate", "compare", "label", "demo")
 
 # Third-party modules that print to stdout when imported: mujoco.mjx.warp prints "Failed to import warp: ..."
 # and "Failed to import mujoco_warp: ..." without the optional `warp` package. Their import-time output goes
-# to stderr while a command runs, so a command's stdout is only its own output (`data info FILE > info.json`).
+# to stderr while a command runs, so a command's stdout is only its own output (`data info FILE > info.json`),
+# except lines of IMPORT_NOTICES_DROPPED: they only say that an optional package ple_jax never uses is not
+# installed, and on stderr they would break the one-line `error: ...` of bad input.
 CHATTY_IMPORTS = ("mujoco.mjx.warp",)
+IMPORT_NOTICES_DROPPED = re.compile(r"Failed to import (warp|mujoco_warp): No module named 'warp'")
 
 
 def commands() -> dict[str, tuple[Any, Callable[[Any], None]]]:
@@ -106,7 +111,8 @@ def _members(tp: Any) -> tuple[type, ...]:
 
 
 class _StdoutToStderr:
-    """A module loader that runs the wrapped loader's module code with stdout sent to stderr."""
+    """A module loader that runs the wrapped loader's module code with its stdout sent to stderr, less the
+    lines that match IMPORT_NOTICES_DROPPED."""
 
     def __init__(self, loader):
         self._loader = loader
@@ -115,8 +121,14 @@ class _StdoutToStderr:
         return self._loader.create_module(spec)
 
     def exec_module(self, module) -> None:
-        with contextlib.redirect_stdout(sys.stderr):
-            self._loader.exec_module(module)
+        out = io.StringIO()
+        try:
+            with contextlib.redirect_stdout(out):
+                self._loader.exec_module(module)
+        finally:
+            kept = [line for line in out.getvalue().splitlines() if not IMPORT_NOTICES_DROPPED.fullmatch(line.strip())]
+            if kept:
+                print("\n".join(kept), file=sys.stderr)
 
     def __getattr__(self, name: str):  # get_resource_reader, is_package, get_filename, ...
         return getattr(self._loader, name)
@@ -145,8 +157,9 @@ class _ChattyImportFinder:
 
 @contextlib.contextmanager
 def import_chatter_to_stderr(names: tuple[str, ...] = CHATTY_IMPORTS):
-    """While inside, importing one of `names` (for the first time) prints whatever it prints on stderr, not
-    stdout. Costs nothing for a command that never imports them (no eager import of mujoco.mjx)."""
+    """While inside, importing one of `names` (for the first time) prints what it prints on stderr, not stdout
+    (less IMPORT_NOTICES_DROPPED). Costs nothing for a command that never imports them (mujoco.mjx is not
+    imported eagerly)."""
     finder = _ChattyImportFinder(names)
     sys.meta_path.insert(0, finder)
     try:
