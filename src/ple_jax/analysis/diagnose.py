@@ -30,7 +30,7 @@ from ple_jax.adapt.inversion import RowHyper, adapt_users, anchors_for, dataset_
 from ple_jax.adapt.select import cross_validate
 from ple_jax.config import AdaptConfig
 from ple_jax.data.episodes import gather_segments, sample_segments, segment_context
-from ple_jax.data.labels import PreferenceLabels, to_winner_loser
+from ple_jax.data.labels import PreferenceLabels, to_winner_loser, user_ids
 from ple_jax.diffusion.losses import denoising_error
 from ple_jax.errors import require
 
@@ -117,7 +117,8 @@ def inversion_quality(pre, prepared, labels: dict[str, PreferenceLabels], cfg: D
     rows = jax.tree_util.tree_map(tile, pairs)
     base = default_hyper(cfg.adapt, u_n * r)
     hyper = RowHyper(seed=np.repeat(np.arange(r, dtype=np.int32), u_n), lr=base.lr, prior=base.prior, beta=base.beta)
-    state, hist = adapt_users(adapter, pre.params, prepared.diffused, rows, tile(np.arange(u_n)), key, hyper=hyper, anchors=anchors, progress=False)
+    ids = user_ids(names, "labels")  # [U]: keyed by the names (as `ple-jax adapt`), not by their order
+    state, hist = adapt_users(adapter, pre.params, prepared.diffused, rows, tile(ids), key, hyper=hyper, anchors=anchors, progress=False)
     z_w, z_l = np.asarray(state.z_w).reshape(r, u_n, -1), np.asarray(state.z_l).reshape(r, u_n, -1)
     lm_w, _ = label_mean_ple(dataset_anchors(planner, pre.params, prepared.context), pairs)
     valid = np.asarray(pairs.valid)
