@@ -227,3 +227,52 @@ def test_user_names_whose_ids_collide_are_refused_naming_both(scored_toy, tmp_pa
     bad(capsys, ["adapt", "--checkpoint", str(run), "--dataset", str(data), "--labels", str(tmp_path / "l.json"), "--out", str(tmp_path / "p.json"),
                  *ADAPT_TINY], r"l\.json: users 'plumless' and 'buckeroo' have the same user id \d+")
     assert not (tmp_path / "p.json").exists() and not (tmp_path / "p.json.partial").exists()
+
+
+def test_label_and_ple_files_record_their_dataset_and_another_dataset_is_refused(scored_toy, tmp_path, capsys):
+    """Label files (label-export, save_labels) and PLE files (adapt) record the dataset's episode count and
+    content hash; adapt and compare refuse a label file recorded on another dataset (even one with the same
+    episode lengths, which validate_labels alone would accept) unless --allow-dataset-mismatch."""
+    from ple_jax.data.d4rl import load_d4rl
+    from ple_jax.data.episodes import dataset_identity
+    from ple_jax.data.labels import load_label_file
+    from ple_jax.label.store import LabelStore
+
+    data, run, _ = scored_toy
+    episodes = load_d4rl(data, horizon=8)[0].episodes
+    identity = dataset_identity(episodes)
+    assert identity["episodes"] == 40 and len(identity["fingerprint"]) == 64
+    other = tmp_path / "other.hdf5"  # same episodes and lengths, one observation changed
+    save_d4rl(other, episodes.replace(observations=episodes.observations.at[3, 5, 0].add(1.0)))
+    assert dataset_identity(load_d4rl(other, horizon=8)[0].episodes)["fingerprint"] != identity["fingerprint"]
+    lengths = np.asarray(episodes.lengths)
+    recorded = tmp_path / "recorded.json"
+    save_labels(recorded, {"alice": _pairs(0, lengths)}, horizon=8, dataset={"path": str(data), **identity})
+    assert load_label_file(recorded)[2] == {"path": str(data), **identity}
+    save_labels(tmp_path / "plain.json", {"alice": _pairs(0, lengths)}, horizon=8)  # no identity: still loads
+    assert "dataset" not in json.loads((tmp_path / "plain.json").read_text()) and load_label_file(tmp_path / "plain.json")[2] is None
+
+    adapt = ["adapt", "--checkpoint", str(run), "--labels", str(recorded), *ADAPT_TINY]
+    refused = r"recorded\.json: its pairs index another dataset \(40 episodes, fingerprint [0-9a-f]{12}…, .*toy\.hdf5\) than .*other\.hdf5 \(40 episodes, fingerprint [0-9a-f]{12}…\); pass --allow-dataset-mismatch"
+    bad(capsys, adapt + ["--dataset", str(other), "--out", str(tmp_path / "refused.json")], refused)
+    assert not (tmp_path / "refused.json").exists()
+    bad(capsys, ["compare", "--checkpoint", str(run), "--dataset", str(other), "--task", "pointmass", "--labels", str(recorded),
+                 "--out", str(tmp_path / "cmp"), "--methods", "ple", "--no-progress"], refused)
+    assert not (tmp_path / "cmp").exists()
+    assert main(adapt + ["--dataset", str(data), "--out", str(tmp_path / "ple.json")]) == 0
+    assert json.loads((tmp_path / "ple.json").read_text())["dataset"] == {"path": str(data), **identity}
+    with pytest.warns(UserWarning, match="another dataset.*used anyway"):
+        assert main(adapt + ["--dataset", str(other), "--out", str(tmp_path / "allowed.json"), "--allow-dataset-mismatch"]) == 0
+    assert json.loads((tmp_path / "allowed.json").read_text())["dataset"]["fingerprint"] != identity["fingerprint"]
+
+    # label-export writes the identity the labelling database is bound to
+    store = LabelStore(tmp_path / "labels.sqlite")
+    store.bind_dataset(identity["fingerprint"], 8, str(data), identity["episodes"])
+    pairs = _pairs(1, lengths)
+    uid, _ = store.ensure_user("bob", lambda name, first, n: tuple(np.asarray(a)[first:first + n] for a in
+                                                                   (pairs.episode_1, pairs.start_1, pairs.episode_2, pairs.start_2)), 4, 8)
+    store.add_choice(uid, store.next_pair(uid)["id"], "left")
+    store.close()
+    assert main(["label-export", "--db", str(tmp_path / "labels.sqlite"), "--out", str(tmp_path / "exported.json")]) == 0
+    users, horizon, exported = load_label_file(tmp_path / "exported.json")
+    assert list(users) == ["bob"] and horizon == 8 and exported == {"path": str(data), **identity}

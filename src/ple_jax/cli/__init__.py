@@ -8,8 +8,9 @@ ConfigType is a frozen dataclass (or a tyro Union of them, for nested subcommand
 Files:
   dataset      D4RL-layout HDF5 (observations, actions, rewards, terminals, timeouts[, infos/qpos, infos/qvel])
   run dir      <run>/checkpoints/<step>/ (Orbax; configs in its JSON meta) and <run>/metrics.jsonl
-  labels       JSON `ple_jax.labels/1` (data/labels.py): per user, query pairs of (episode, start) segments
-  PLE file     JSON `ple_jax.ple/1`: per user z_w, z_l [d_e] and the final inversion loss
+  labels       JSON `ple_jax.labels/1` (data/labels.py): per user, query pairs of (episode, start) segments,
+               and the dataset they index (episode count, content SHA-256), refused on another --dataset
+  PLE file     JSON `ple_jax.ple/1`: per user z_w, z_l [d_e] and the final inversion loss, and the dataset
   plans        .npz with observations [U, n, H, S] (and actions [U, n, H, A]) in the dataset's units
 
 Bad input stops with one line `error: ...` naming the file or field, exit status 2, before any work.

@@ -41,6 +41,8 @@ class Ablate:
     labels: Path | None = None
     """label file (ple_jax.labels/1) over --dataset with ONE user (--users picks it); or use --teacher-queries"""
     users: tuple[str, ...] = ()
+    allow_dataset_mismatch: bool = False
+    """use a label file whose recorded dataset (its "dataset" fingerprint) is not --dataset"""
     teacher_queries: int = 0
     teacher_seed: int = 0
     n_query: int = 0

@@ -49,6 +49,8 @@ class Compare:
     """use the first N pairs of every user (nested subsets); 0: all"""
     users: tuple[str, ...] = ()
     """users of the label file (default: all)"""
+    allow_dataset_mismatch: bool = False
+    """use a label file whose recorded dataset (its "dataset" fingerprint) is not --dataset"""
     methods: tuple[str, ...] = METHOD_NAMES
     n_adapt: int = 5000
     """updates for ple, guided, dpo and lora (the paper's N_adapt)"""
@@ -126,14 +128,17 @@ def _check_static(c: Compare) -> None:
 
 
 def labels_for(c, episodes, horizon: int):
-    """{user: PreferenceLabels} (validated against the dataset, cut to --n-query)."""
+    """{user: PreferenceLabels} (validated against the dataset, cut to --n-query); a label file that records
+    another dataset than --dataset is refused unless --allow-dataset-mismatch."""
     import numpy as np
 
-    from ple_jax.data.labels import load_labels, validate_labels
+    from ple_jax.data.episodes import dataset_identity
+    from ple_jax.data.labels import check_labels_dataset, load_label_file, validate_labels
 
     if c.labels is not None:
-        users, h = load_labels(c.labels)
+        users, h, recorded = load_label_file(c.labels)
         require(h == horizon, f"{c.labels}: horizon {h} but the checkpoint's model.horizon is {horizon}")
+        check_labels_dataset(recorded, dataset_identity(episodes), c.labels, c.dataset, c.allow_dataset_mismatch)
         names = list(c.users) or list(users)
         unknown = [n for n in names if n not in users]
         require(not unknown, f"{c.labels}: unknown users {unknown}; known: {sorted(users)}")
@@ -184,6 +189,7 @@ def run_compare(c: Compare) -> dict:
 
     from ple_jax.baselines.base import METHODS, make_data, timing_summary
     from ple_jax.checkpoint import write_json_atomic
+    from ple_jax.data.episodes import dataset_identity
     from ple_jax.data.labels import to_winner_loser, user_ids
     from ple_jax.evaluate.results import write_results
     from ple_jax.evaluate.sweep import EvalConfig, results_from_run, run_evaluation
@@ -230,7 +236,7 @@ def run_compare(c: Compare) -> dict:
                                "method": _jsonable(configs[name])}, n_query=c.n_query or None)
         write_results(out / "results" / f"{name}.json", doc)
         if name == "ple":
-            write_adapted_ple(out / "adapted-ple.json", state, names, c, pre.step, adapt_seed)
+            write_adapted_ple(out / "adapted-ple.json", state, names, c, pre.step, adapt_seed, {"path": str(c.dataset), **dataset_identity(episodes)})
         n_updates = c.iql_steps if name == "pt_iql" else (0 if name == "diffuser" else c.n_adapt)
         chunk_s = np.asarray(state.metrics["time/chunk_s"])[0]
         row = {
@@ -287,8 +293,9 @@ def run_compare(c: Compare) -> dict:
     return doc
 
 
-def write_adapted_ple(path: Path, state, names: list, c: Compare, step: int, seed: int) -> None:
-    """The PLE method's inverted z_w, z_l [U, d_e] as a PLE file (the format `ple-jax adapt` writes)."""
+def write_adapted_ple(path: Path, state, names: list, c: Compare, step: int, seed: int, dataset: dict | None = None) -> None:
+    """The PLE method's inverted z_w, z_l [U, d_e] as a PLE file (the format `ple-jax adapt` writes, with the
+    dataset's identity when given)."""
     import numpy as np
 
     from ple_jax.checkpoint import write_json_atomic
@@ -296,7 +303,7 @@ def write_adapted_ple(path: Path, state, names: list, c: Compare, step: int, see
 
     last = np.asarray(state.metrics["adapt/loss"])[:, -1]  # [U]: the last chunk's mean inversion loss
     write_json_atomic(path, ple_document(c.checkpoint, step, c.labels, to_dict(fit_chunk(c.adapt, c.n_adapt)), seed, names,
-                                         np.asarray(state.z_w), np.asarray(state.z_l), last))
+                                         np.asarray(state.z_w), np.asarray(state.z_l), last, dataset=dataset))
 
 
 def utility_entry(x) -> dict:

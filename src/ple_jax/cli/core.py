@@ -50,6 +50,8 @@ class Adapt:
     # Users per resumable group: each finished group is saved under <out>.partial/ (atomic), and a
     # rerun of the same command after a crash skips the groups already done (results equal to float rounding).
     resume_group: int = 256
+    allow_dataset_mismatch: bool = False
+    """use a label file whose recorded dataset (its "dataset" fingerprint) is not --dataset"""
     progress: bool = True
 
 
@@ -98,15 +100,18 @@ def run_adapt(c: Adapt) -> None:
     from ple_jax.adapt import adapt_users, anchors_for, make_adapt
     from ple_jax.parallel import user_mesh
     from ple_jax.checkpoint import write_json_atomic
-    from ple_jax.data.labels import load_labels, to_winner_loser, user_ids, validate_labels
+    from ple_jax.data.episodes import dataset_identity
+    from ple_jax.data.labels import check_labels_dataset, load_label_file, to_winner_loser, user_ids, validate_labels
     from ple_jax.pretrain import load_pretrained, prepare_data
 
     c.adapt.validate()
     pre = load_pretrained(c.checkpoint)
     mcfg = pre.trainer.model_cfg
-    users, horizon = load_labels(c.labels)
+    users, horizon, recorded = load_label_file(c.labels)
     require(horizon == mcfg.horizon, f"{c.labels}: horizon {horizon} but the checkpoint's model.horizon is {mcfg.horizon}")
     episodes, _ = _load_dataset(c.dataset, mcfg.horizon)
+    identity = dataset_identity(episodes)
+    check_labels_dataset(recorded, identity, c.labels, c.dataset, c.allow_dataset_mismatch)
     for name, lab in users.items():
         validate_labels(lab, np.asarray(episodes.lengths), horizon, f"{c.labels} users.{name}")
     names = list(users)
@@ -135,7 +140,8 @@ def run_adapt(c: Adapt) -> None:
         partial.save(g, np.asarray(st.z_w), np.asarray(st.z_l), np.asarray(h[-1]))
     parts = [partial.load(g) for g in range(len(groups))]
     z_w, z_l, last = (np.concatenate([p[i] for p in parts]) for i in range(3))
-    write_json_atomic(c.out, ple_document(c.checkpoint, pre.step, c.labels, to_dict(c.adapt), c.seed, names, z_w, z_l, last))
+    write_json_atomic(c.out, ple_document(c.checkpoint, pre.step, c.labels, to_dict(c.adapt), c.seed, names, z_w, z_l, last,
+                                          dataset={"path": str(c.dataset), **identity}))
     partial.remove()
     print(f"adapted {len(names)} users -> {c.out}")
 
@@ -176,14 +182,18 @@ class _PartialAdapt:
         shutil.rmtree(self.directory, ignore_errors=True)
 
 
-def ple_document(checkpoint, step: int, labels, adapt: dict, seed: int, names: list, z_w, z_l, final_loss) -> dict:
+def ple_document(checkpoint, step: int, labels, adapt: dict, seed: int, names: list, z_w, z_l, final_loss, dataset: dict | None = None) -> dict:
     """A PLE file (ple_jax.ple/1, what load_ple reads): per user z_w, z_l [d_e] of the rows of [U, d_e] and the
-    last inversion loss [U], with the run that made them."""
-    return {
+    last inversion loss [U], with the run that made them; dataset: {"path", "episodes", "fingerprint"} of the
+    dataset the labels were inverted on (data.episodes.dataset_identity), recorded when given."""
+    doc = {
         "format": PLE_FORMAT, "checkpoint": str(checkpoint), "checkpoint_step": step, "labels": str(labels), "adapt": adapt, "seed": seed,
         "users": {n: {"z_w": np.asarray(z_w[i]).tolist(), "z_l": np.asarray(z_l[i]).tolist(), "final_loss": float(final_loss[i])}
                   for i, n in enumerate(names)},
     }
+    if dataset is not None:
+        doc["dataset"] = dict(dataset)
+    return doc
 
 
 def load_ple(path: Path, d_e: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:

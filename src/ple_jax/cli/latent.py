@@ -195,6 +195,7 @@ def run_steer(c: Steer) -> dict:
     from ple_jax.cli.core import PLE_FORMAT
     from ple_jax.checkpoint import write_json_atomic
     from ple_jax.data.d4rl import load_d4rl
+    from ple_jax.data.episodes import dataset_identity
     from ple_jax.data.labels import load_labels, save_labels, validate_labels
     from ple_jax.data.scores import task_name
     from ple_jax.pretrain import load_pretrained
@@ -217,7 +218,7 @@ def run_steer(c: Steer) -> dict:
     out = Path(c.out)
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "steer.json", doc)
-    save_labels(out / "clean-pairs.json", clean_pair_labels(doc), h)
+    save_labels(out / "clean-pairs.json", clean_pair_labels(doc), h, dataset={"path": str(c.dataset), **dataset_identity(d4rl.episodes)})
     write_json_atomic(out / "oracle-ple.json", {"format": PLE_FORMAT, "checkpoint": str(c.checkpoint), "checkpoint_step": pre.step,
                                                 "source": "ple-jax steer: f(τ_full) of each person's best-rated episode", "users": oracle_ple(doc)})
     plot_steer(doc, out / "steer.png", f"{Path(c.dataset).stem}, checkpoint step {pre.step}: {c.plans} paired plans per bar "

@@ -61,6 +61,24 @@ class Episodes:
         return x * self.mask[..., None]
 
 
+def fingerprint(obs, act, lengths) -> str:
+    """SHA-256 of a dataset's content: observations [E, L, S] and actions [E, L, A] as float32, lengths [E]
+    as int64, each with its shape. Label pairs index the episodes of one dataset: the labelling app binds its
+    database to this, label and PLE files record it (`dataset_identity`)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for a in (np.ascontiguousarray(obs, np.float32), np.ascontiguousarray(act, np.float32), np.ascontiguousarray(lengths, np.int64)):
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def dataset_identity(ep: Episodes) -> dict:
+    """{"episodes": E, "fingerprint": sha256 of the content}: what label and PLE files record of their dataset."""
+    return {"episodes": int(ep.num_episodes), "fingerprint": fingerprint(np.asarray(ep.observations), np.asarray(ep.actions), np.asarray(ep.lengths))}
+
+
 def validate_episodes(ep: Episodes, horizon: int, source: str = "dataset") -> np.ndarray:
     """Check shapes and values on the host; return the [E] bool array of episodes usable at `horizon`.
 

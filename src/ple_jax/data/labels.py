@@ -9,7 +9,10 @@ Label file (`ple_jax.labels/1`)::
 `label` is 1.0 when segment 1 is preferred, 0.0 when segment 2 is, 0.5 for "can't tell" (kept in the
 file, ignored by preference inversion). User names are non-empty and unique (a name given twice is
 refused, not silently merged). Segments index the episodes of the dataset the labels were
-made on; `validate_labels` checks every index before any work starts.
+made on; `validate_labels` checks every index before any work starts. An optional "dataset" object,
+{"episodes": E, "fingerprint": "<sha256>", "path": "..."} (data.episodes.dataset_identity), records that
+dataset: `ple-jax adapt` and `compare` refuse the file on another one (`check_labels_dataset`); files
+without it load as before.
 
 A user's random stream (z initialisation, minibatches) is keyed by `user_id(name)`, a stable id of the
 name, never by the user's position in a file: adding, removing or reordering other users leaves a user's
@@ -134,9 +137,13 @@ def validate_labels(labels: PreferenceLabels, lengths, horizon: int, source: str
             )
 
 
-def save_labels(path: str | os.PathLike, users: dict[str, PreferenceLabels], horizon: int) -> None:
-    """Write the JSON label file atomically (temp file + rename)."""
+def save_labels(path: str | os.PathLike, users: dict[str, PreferenceLabels], horizon: int, dataset: dict | None = None) -> None:
+    """Write the JSON label file atomically (temp file + rename). dataset: the identity of the dataset the
+    pairs index ({"episodes", "fingerprint"} of data.episodes.dataset_identity, optionally "path"), recorded
+    as the file's "dataset" so `ple-jax adapt` / `compare` can refuse the file on another dataset."""
     doc = {"format": FORMAT, "horizon": int(horizon), "users": {}}
+    if dataset is not None:
+        doc["dataset"] = dict(dataset)
     for name, l in users.items():
         cols = [np.asarray(getattr(l, k)) for k in PAIR_KEYS]
         doc["users"][name] = [
@@ -179,6 +186,13 @@ def load_labels(path: str | os.PathLike) -> tuple[dict[str, PreferenceLabels], i
 
     Refused besides malformed pairs: a key given twice in any object (two users of one name would
     otherwise silently become the last one) and an empty user name."""
+    users, horizon, _ = load_label_file(path)
+    return users, horizon
+
+
+def load_label_file(path: str | os.PathLike) -> tuple[dict[str, PreferenceLabels], int, dict | None]:
+    """load_labels plus the file's recorded dataset identity ({"episodes", "fingerprint"[, "path"]}; None
+    for a file written without one)."""
     path = Path(path)
     require(path.is_file(), f"{path}: label file not found")
     try:
@@ -188,6 +202,13 @@ def load_labels(path: str | os.PathLike) -> tuple[dict[str, PreferenceLabels], i
     require(isinstance(doc, dict) and doc.get("format") == FORMAT, f"{path}: 'format' must be {FORMAT!r}")
     _no_repeats(doc, str(path))
     require(isinstance(doc.get("horizon"), int) and doc["horizon"] > 0, f"{path}: 'horizon' must be a positive integer")
+    dataset = doc.get("dataset")
+    if dataset is not None:
+        require(isinstance(dataset, dict) and isinstance(dataset.get("fingerprint"), str)
+                and (dataset.get("episodes") is None or (isinstance(dataset["episodes"], int) and not isinstance(dataset["episodes"], bool)))
+                and isinstance(dataset.get("path", ""), (str, type(None))),
+                f"{path}: 'dataset' must be an object with a string 'fingerprint', an integer 'episodes' and a string 'path'")
+        _no_repeats(dataset, f"{path}: dataset")
     users = doc.get("users")
     require(isinstance(users, dict) and users, f"{path}: 'users' must be a non-empty object")
     _no_repeats(users, f"{path}: users", "user name")
@@ -212,4 +233,22 @@ def load_labels(path: str | os.PathLike) -> tuple[dict[str, PreferenceLabels], i
             *(jnp.asarray(np.asarray(cols[k], np.int32)) for k in PAIR_KEYS[:4]),
             label=jnp.asarray(np.asarray(cols["label"], np.float32)),
         )
-    return out, doc["horizon"]
+    return out, doc["horizon"], None if dataset is None else dict(dataset)
+
+
+def check_labels_dataset(recorded: dict | None, identity: dict, labels: str | os.PathLike, dataset: str | os.PathLike,
+                         allow_mismatch: bool = False) -> None:
+    """Refuse a label file made on another dataset: recorded (load_label_file's, None: not recorded, accepted)
+    vs identity (data.episodes.dataset_identity of the dataset given now). allow_mismatch: warn instead."""
+    if recorded is None or recorded["fingerprint"] == identity["fingerprint"]:
+        return
+    n = recorded.get("episodes")
+    msg = (f"{labels}: its pairs index another dataset ({'?' if n is None else n} episodes, fingerprint {recorded['fingerprint'][:12]}…"
+           + (f", {recorded['path']}" if recorded.get("path") else "")
+           + f") than {dataset} ({identity['episodes']} episodes, fingerprint {identity['fingerprint'][:12]}…)")
+    if allow_mismatch:
+        import warnings
+
+        warnings.warn(msg + "; used anyway (--allow-dataset-mismatch)", stacklevel=2)
+        return
+    raise PleInputError(msg + "; pass --allow-dataset-mismatch to use it anyway")

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import threading
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ple_jax.config import AdaptConfig, SampleConfig
+from ple_jax.data.episodes import fingerprint  # a labels DB is bound to the dataset its pairs index
 from ple_jax.data.labels import WinnerLoser, to_winner_loser, PreferenceLabels, user_id
 from ple_jax.errors import require
 from ple_jax.label.render import TASKS, BodyRenderer, infer_task
@@ -62,15 +62,6 @@ class AppConfig:
         self.adapt.validate()
         self.sample.validate()
         return self
-
-
-def fingerprint(obs: np.ndarray, act: np.ndarray, lengths: np.ndarray) -> str:
-    """sha256 of the dataset's arrays: a labels DB is bound to the dataset its pairs index."""
-    h = hashlib.sha256()
-    for a in (np.ascontiguousarray(obs, np.float32), np.ascontiguousarray(act, np.float32), np.ascontiguousarray(lengths, np.int64)):
-        h.update(str(a.shape).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
 
 
 def make_chain_sampler(pre, cfg: SampleConfig, chain: int):

@@ -70,7 +70,7 @@ def _body(allowed: dict[str, type | tuple[type, ...]], required: tuple[str, ...]
 def create_app(store: LabelStore, backend) -> Flask:
     """The app for one store and one LabelBackend (label/backend.py)."""
     cfg = backend.cfg
-    store.bind_dataset(backend.fingerprint, backend.horizon, backend.dataset_name)
+    store.bind_dataset(backend.fingerprint, backend.horizon, backend.dataset_name, int(backend.lengths.shape[0]))
     app = Flask(__name__, static_folder=str(STATIC), static_url_path="/static")
     app.config["MAX_CONTENT_LENGTH"] = MAX_BODY
     app.json.sort_keys = False

@@ -2,7 +2,7 @@
 
 Tables (every row carries a unix-time `created_at`):
 
-    meta         key, value                      dataset fingerprint, horizon (a DB serves one dataset)
+    meta         key, value                      dataset fingerprint, path, episodes, horizon (a DB serves one dataset)
     users        id, name, created_at
     pairs        id, user_id, position, episode_1, start_1, horizon_1, episode_2, start_2, horizon_2
     choices      pair_id (primary key: a pair is labelled once), user_id, choice ∈ {left, right, tie}
@@ -150,8 +150,9 @@ class LabelStore:
     def meta(self) -> dict[str, str]:
         return {r["key"]: r["value"] for r in self.read("SELECT key, value FROM meta")}
 
-    def bind_dataset(self, fingerprint: str, horizon: int, source: str) -> None:
-        """Record (first use) or check (later uses) which dataset and horizon the pairs index."""
+    def bind_dataset(self, fingerprint: str, horizon: int, source: str, episodes: int | None = None) -> None:
+        """Record (first use) or check (later uses) which dataset and horizon the pairs index (episodes: its
+        episode count, recorded too; a database bound before it was recorded gets it at its next use)."""
         with self.write() as c:
             c.execute("INSERT OR IGNORE INTO meta VALUES ('dataset_fingerprint', ?)", (fingerprint,))
             c.execute("INSERT OR IGNORE INTO meta VALUES ('horizon', ?)", (str(int(horizon)),))
@@ -163,6 +164,17 @@ class LabelStore:
             f"not {source} ({fingerprint[:12]}…); use another --db",
         )
         require(int(m["horizon"]) == int(horizon), f"{self.path}: pairs have horizon {m['horizon']}, the checkpoint's model.horizon is {horizon}")
+        if episodes is not None:
+            with self.write() as c:
+                c.execute("INSERT OR IGNORE INTO meta VALUES ('episodes', ?)", (str(int(episodes)),))
+
+    def dataset(self) -> dict | None:
+        """The bound dataset's identity as label files record it: {"path", "episodes" (None if never
+        recorded), "fingerprint"}; None before any dataset is bound."""
+        m = self.meta()
+        if "dataset_fingerprint" not in m:
+            return None
+        return {"path": m.get("dataset"), "episodes": int(m["episodes"]) if "episodes" in m else None, "fingerprint": m["dataset_fingerprint"]}
 
     @property
     def horizon(self) -> int:
@@ -317,7 +329,8 @@ class LabelStore:
         return {t: int(self.read(f"SELECT COUNT(*) FROM {t}")[0][0]) for t in TABLES}
 
     def export_labels(self, path: str | Path, include_empty: bool = False) -> dict[str, int]:
-        """Write every user's labels as `ple_jax.labels/1` (data/labels.save_labels); -> {user: n labels}."""
+        """Write every user's labels as `ple_jax.labels/1` (data/labels.save_labels) with the bound dataset's
+        identity (`dataset`); -> {user: n labels}."""
         import jax.numpy as jnp
 
         from ple_jax.data.labels import PreferenceLabels, save_labels
@@ -328,5 +341,5 @@ class LabelStore:
             if p["label"].size or include_empty:
                 users[name] = PreferenceLabels(*(jnp.asarray(p[k]) for k in ("episode_1", "start_1", "episode_2", "start_2")), label=jnp.asarray(p["label"]))
         require(bool(users), f"{self.path}: no labels to export yet")
-        save_labels(path, users, self.horizon)
+        save_labels(path, users, self.horizon, dataset=self.dataset())
         return {n: l.num_pairs for n, l in users.items()}
