@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from ple_jax import checkpoint as ckpt
 from ple_jax.adapt import cross_validate, dataset_anchors, make_adapt
-from ple_jax.data.labels import load_labels, to_winner_loser
+from ple_jax.data.labels import load_labels, to_winner_loser, user_ids
 from ple_jax.demo import common
 from ple_jax.demo.run import CONTRASTIVE_ADAPT, PAPER_ADAPT, TASKS, DemoConfig
 from ple_jax.pretrain import load_pretrained, prepare_data
@@ -79,7 +79,7 @@ def main() -> None:
     anchors = dataset_anchors(pre.trainer.planner, pre.params, data.context)
     names = list(labels)
     pairs = to_winner_loser([labels[n] for n in names])
-    ids = jnp.arange(len(names))
+    ids = jnp.asarray(user_ids(names))  # keyed by name, as `ple-jax adapt` keys users
     key = jax.random.PRNGKey(a.seed)
     rows, t0 = [], time.time()
     chosen = CANDIDATES if a.all_candidates else {"contrastive-simplex": CANDIDATES["contrastive-simplex"]}

@@ -32,7 +32,8 @@ import numpy as np
 from ple_jax import checkpoint as ckpt
 from ple_jax.adapt import adapt_users, cross_validate, dataset_anchors, label_mean_ple, make_adapt
 from ple_jax.config import AdaptConfig, DiffusionConfig, ModelConfig, PretrainConfig, SampleConfig
-from ple_jax.data.labels import save_labels, to_winner_loser
+from ple_jax.data.episodes import dataset_identity
+from ple_jax.data.labels import save_labels, to_winner_loser, user_ids
 from ple_jax.data.teacher import sample_query_pairs
 from ple_jax.data.users import label_pairs, per_user_labels, utility
 from ple_jax.demo import common, gaits, pointmass
@@ -163,13 +164,13 @@ def run_demo(cfg: DemoConfig) -> dict:
     pairs = sample_query_pairs(k_pairs, episodes.lengths, cfg.n_queries, h)
     labels = label_pairs(k_label, users, episodes.observations, episodes.actions, pairs, h, features)
     per_user = per_user_labels(pairs, labels)
-    save_labels(out / "labels.json", dict(zip(names, per_user)), h)
+    save_labels(out / "labels.json", dict(zip(names, per_user)), h, dataset=dataset_identity(episodes))
     log(f"{u_n} simulated users labelled {cfg.n_queries} query pairs each → {out / 'labels.json'}")
 
     data = prepare_data(episodes, cfg.model, norm)
     anchors = dataset_anchors(trainer.planner, params, data.context)
     wl = to_winner_loser(per_user)
-    ids = jnp.arange(u_n)
+    ids = jnp.asarray(user_ids(names, "demo users"))  # each user's inversion keyed by its name, as `ple-jax adapt` keys it
     selection = select_adapted(cfg, trainer, params, data.diffused, wl, ids, k_adapt, anchors, log)
     adapted_cfg = cfg.adapt.replace(beta=selection["beta"])
     ple = {}
