@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from ple_jax.baselines import METHOD_NAMES, METHODS, adapt, get_method
-from ple_jax.baselines.base import as_pairs
+from ple_jax.baselines.registry import as_pairs
 from ple_jax.errors import PleInputError
 from ple_jax.models.planner import count_params
 

@@ -5,11 +5,13 @@
     state = adapt("dpo", pre, labels, key, data=make_data(pre, episodes))     # leaves [U, ...]
     m = get_method("dpo"); run_evaluation(env, m.agent(pre, state), m.eval_state(state), cfg)
 
-Modules: base (protocol, registry, cost report, host loop), reward_model (Bradley–Terry + classifier
-guidance), dpo (Diffusion-DPO trainer, full finetuning), lora (LoRA as a parameter transform), methods
-(the six methods), cost (per-user cost measurement), preference_transformer and iql (PT + IQL).
+Modules: base (protocol, cost report, host loop), registry (the methods by name, the one-call adapt),
+methods (the six methods), reward_model (Bradley–Terry + classifier guidance), dpo (Diffusion-DPO trainer,
+full finetuning), lora (LoRA as a parameter transform), cost (per-user cost measurement),
+preference_transformer and iql (PT + IQL).
 """
 
-from ple_jax.baselines.base import METHOD_NAMES, METHODS, BaselineData, Method, adapt, get_method, make_data
+from ple_jax.baselines.base import BaselineData, Method, make_data
+from ple_jax.baselines.registry import METHOD_NAMES, METHODS, adapt, get_method
 
 __all__ = ["METHOD_NAMES", "METHODS", "BaselineData", "Method", "adapt", "get_method", "make_data"]

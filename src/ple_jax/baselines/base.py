@@ -13,10 +13,8 @@ methods and in env units for PT+IQL; `make_data(pre, episodes)`) · pairs: Winne
 the users' stable ids (data.labels.user_ids of their names) keying each user's random stream, so a user's
 result does not depend on the other rows; None keys them by row (0 … U−1), for callers without names.
 
-`METHODS[name](**config)` builds a method: "ple" (preference inversion), "diffuser" (the pretrained
-planner, unadapted), "guided" (Bradley–Terry reward model + classifier guidance), "dpo" (Diffusion-DPO,
-full finetuning), "lora" (the same DPO loss on rank-8 LoRA adapters), "pt_iql" (Preference Transformer
-rewards + IQL). `adapt(name, pre, labels, key, data=...)` is the one-call entry.
+The methods implement it in methods.py; registry.py names them (`METHODS[name](**config)`, `get_method`,
+and `adapt(name, pre, labels, key, data=...)`, the one-call entry). This module imports neither.
 
 Every state also carries `metrics` {name: [U, T]} (per user, per step or per chunk), including
 `time/chunk_s` [U, n_chunks]: the wall seconds of each compiled chunk (the same for every user; the first
@@ -37,11 +35,9 @@ from tqdm.auto import tqdm
 from flax import struct
 
 from ple_jax.data.episodes import Episodes
-from ple_jax.data.labels import PreferenceLabels, WinnerLoser, to_winner_loser
-from ple_jax.errors import PleInputError, require
+from ple_jax.data.labels import WinnerLoser
+from ple_jax.errors import require
 from ple_jax.types import Array, Params, PRNGKey
-
-METHOD_NAMES = ("ple", "diffuser", "guided", "dpo", "lora", "pt_iql")
 
 
 @struct.dataclass
@@ -73,68 +69,6 @@ class Method(Protocol):
     def eval_state(self, state: Any) -> Any: ...
 
     def cost(self, state: Any) -> dict[str, int]: ...
-
-
-def _factory(cls_name: str) -> Callable[..., Method]:
-    def make(**cfg) -> Method:
-        from ple_jax.baselines import methods  # lazy: methods imports this module
-
-        return getattr(methods, cls_name)(**cfg)
-
-    make.__name__ = cls_name
-    return make
-
-
-METHODS: dict[str, Callable[..., Method]] = {
-    "ple": _factory("PLEMethod"),
-    "diffuser": _factory("DiffuserMethod"),
-    "guided": _factory("GuidedMethod"),
-    "dpo": _factory("DPOMethod"),
-    "lora": _factory("LoRAMethod"),
-    "pt_iql": _factory("PTIQLMethod"),
-}
-
-
-def get_method(method: str | Method, **cfg) -> Method:
-    """A Method from its name (with config keywords) or the Method itself."""
-    if isinstance(method, str):
-        require(method in METHODS, f"unknown method {method!r}; known methods: {', '.join(METHODS)}")
-        return METHODS[method](**cfg)
-    require(not cfg, "config keywords are only accepted with a method name")
-    return method
-
-
-def as_pairs(labels: WinnerLoser | list[PreferenceLabels] | dict[str, PreferenceLabels]) -> WinnerLoser:
-    """WinnerLoser [U, N] from a WinnerLoser, a list of per-user labels, or {user: labels}."""
-    if isinstance(labels, WinnerLoser):
-        return labels
-    if isinstance(labels, dict):
-        labels = list(labels.values())
-    require(isinstance(labels, list) and all(isinstance(l, PreferenceLabels) for l in labels),
-            "labels must be a WinnerLoser, a list of PreferenceLabels or {user: PreferenceLabels}")
-    return to_winner_loser(labels)
-
-
-def adapt(method: str | Method, pre: Any, labels, key: PRNGKey, *, data: BaselineData | Episodes, user_ids: Array | None = None,
-          **cfg) -> Any:
-    """Adapt every user of `labels` with one method -> state (leaves [U, ...]).
-
-    pre: pretrain.Pretrained · labels: WinnerLoser [U, N], [PreferenceLabels] or {user: PreferenceLabels} ·
-    data: the dataset the labels index (BaselineData, or Episodes to be normalised here) ·
-    user_ids [U]: each user's stable id (default: data.labels.user_ids of the names of a {user: labels}
-    dict, else the row) · cfg: the method's config keywords (e.g. dpo=DPOConfig(n_steps=500)).
-    """
-    from ple_jax.data.labels import user_ids as ids_of
-
-    m = get_method(method, **cfg)
-    if isinstance(data, Episodes):
-        data = make_data(pre, data)
-    if user_ids is None and isinstance(labels, dict):
-        user_ids = ids_of(list(labels))
-    pairs = as_pairs(labels)
-    counts = np.asarray(pairs.valid).sum(-1)
-    require(bool((counts > 0).all()), f"labels: users {np.flatnonzero(counts == 0)[:5].tolist()} have no decided pair (all ties or none)")
-    return m.adapt(pre, data, pairs, key, user_ids)
 
 
 def num_users(state: Any) -> int:
@@ -240,14 +174,8 @@ __all__ = [
     "BaselineData",
     "make_data",
     "strip_metrics",
-    "METHOD_NAMES",
-    "METHODS",
     "Method",
-    "PleInputError",
-    "adapt",
-    "as_pairs",
     "cost_report",
-    "get_method",
     "num_users",
     "per_user_size",
     "run_chunks",

@@ -24,8 +24,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ple_jax.baselines.base import BaselineData, get_method, per_user_size
+from ple_jax.baselines.base import BaselineData, per_user_size
 from ple_jax.baselines.dpo import DPOConfig
+from ple_jax.baselines.registry import get_method
 from ple_jax.baselines.reward_model import RewardConfig
 from ple_jax.config import AdaptConfig, DiffusionConfig, ModelConfig, PretrainConfig
 from ple_jax.data.episodes import from_arrays

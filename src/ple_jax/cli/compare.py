@@ -21,7 +21,7 @@ import json
 import time
 from pathlib import Path
 
-from ple_jax.baselines.base import METHOD_NAMES
+from ple_jax.baselines.registry import METHOD_NAMES
 from ple_jax.baselines.dpo import DPOConfig
 from ple_jax.baselines.iql import IQLConfig
 from ple_jax.baselines.preference_transformer import PTConfig
@@ -187,7 +187,8 @@ def run_compare(c: Compare) -> dict:
     import jax
     import numpy as np
 
-    from ple_jax.baselines.base import METHODS, make_data, timing_summary
+    from ple_jax.baselines.base import make_data, timing_summary
+    from ple_jax.baselines.registry import METHODS
     from ple_jax.checkpoint import write_json_atomic
     from ple_jax.data.episodes import dataset_identity
     from ple_jax.data.labels import to_winner_loser, user_ids
