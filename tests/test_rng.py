@@ -1,10 +1,10 @@
-"""The one-bits-call random maps of preference inversion (ple_jax.adapt.rng) at their edges."""
+"""The one-bits-call random maps of preference inversion (ple_jax.rng) at their edges."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ple_jax.adapt import rng
+from ple_jax import rng
 
 # the largest and smallest words, and every word whose top 23 bits are all ones or all zeros
 EDGE_WORDS = np.concatenate([np.arange(0, 1024), np.arange(2**32 - 1024, 2**32)]).astype(np.uint32)

@@ -55,7 +55,7 @@ import optax
 from flax import struct
 from tqdm.auto import tqdm
 
-from ple_jax.adapt import rng
+from ple_jax import rng
 from ple_jax.config import AdaptConfig
 from ple_jax.data.episodes import episode_means, gather_segments
 from ple_jax.data.labels import WinnerLoser

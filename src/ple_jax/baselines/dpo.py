@@ -32,7 +32,7 @@ import optax
 from jax.flatten_util import ravel_pytree
 from flax import struct
 
-from ple_jax.adapt import rng
+from ple_jax import rng
 from ple_jax.baselines.reward_model import draw_pairs, user_keys
 from ple_jax.data.labels import WinnerLoser
 from ple_jax.diffusion.losses import denoising_error, draw_noise
@@ -104,7 +104,7 @@ def dpo_loss(planner: Planner, schedule: Schedule, beta, unet: Params, ref_unet:
 
 
 def draw_dpo_batch(key: PRNGKey, schedule: Schedule, diffused: Array, pairs: WinnerLoser, row: Array, batch_size: int, horizon: int):
-    """One user's minibatch from ONE random-bits call (ple_jax.adapt.rng): x_w, x_l [B, H, D], one k [B]
+    """One user's minibatch from ONE random-bits call (ple_jax.rng): x_w, x_l [B, H, D], one k [B]
     and one noise [B, H, D] shared by winner and loser."""
     d = diffused.shape[-1]
     b = rng.bits(key, 2 * batch_size + batch_size * horizon * d)

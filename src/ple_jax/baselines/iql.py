@@ -37,7 +37,7 @@ import optax
 from flax import struct
 from jax.flatten_util import ravel_pytree
 
-from ple_jax.adapt import rng
+from ple_jax import rng
 from ple_jax.data.episodes import Episodes
 from ple_jax.errors import require
 from ple_jax.types import Array, Metrics, Params, PRNGKey
@@ -227,7 +227,7 @@ class IQLState:
 def orthogonal_tree(key: PRNGKey, shapes: Params, scale: float = math.sqrt(2.0)) -> Params:
     """IQL's initialisation (every kernel orthogonal(√2), biases and log σ zero) for a params tree shaped
     like `shapes`, from ONE random-bits call and one QR per kernel. Flax's orthogonal initializer per
-    kernel would be one threefry instance each, and XLA:CPU compiles those slowly (ple_jax.adapt.rng;
+    kernel would be one threefry instance each, and XLA:CPU compiles those slowly (ple_jax.rng;
     here init_iql's compile went from 29 s to a few seconds on the shared 2-core CPU)."""
 
     def kernel(z: Array, shape: tuple[int, ...]) -> Array:

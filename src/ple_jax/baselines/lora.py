@@ -21,7 +21,7 @@ import math
 import jax.numpy as jnp
 from flax import traverse_util
 
-from ple_jax.adapt import rng
+from ple_jax import rng
 
 from ple_jax.types import Array, Params, PRNGKey
 
@@ -38,7 +38,7 @@ def _as_matrix(shape: tuple[int, ...]) -> tuple[int, int]:
 
 def init_lora(key: PRNGKey, unet: Params, rank: int = 8) -> Params:
     """Adapters for every kernel: a [fan_in, r] ~ N(0, 1/fan_in), b [r, C_out] = 0. All a's come from
-    ONE random-bits call (ple_jax.adapt.rng; one threefry instance per kernel compiles slowly on CPU)."""
+    ONE random-bits call (ple_jax.rng; one threefry instance per kernel compiles slowly on CPU)."""
     targets = lora_targets(unet)
     sizes = [_as_matrix(s) for s in targets.values()]
     z = rng.to_normal(rng.bits(key, sum(f * rank for f, _ in sizes)))

@@ -68,7 +68,7 @@ from flax import struct
 from jax.flatten_util import ravel_pytree
 from tqdm.auto import tqdm
 
-from ple_jax.adapt import rng
+from ple_jax import rng
 from ple_jax.data.episodes import Episodes, gather_segments
 from ple_jax.data.labels import PreferenceLabels, WinnerLoser
 from ple_jax.errors import require
@@ -193,7 +193,7 @@ def _noise(cfg: PTConfig, key: PRNGKey, b: int, t: int) -> dict:
     """All dropout uniforms of one forward pass of b segments of t steps from ONE random-bits call.
 
     Why: every jax.random / Flax Dropout call is its own threefry instance, and XLA:CPU compiles each
-    slowly (ple_jax.adapt.rng measured 3.5 s for one jax.random.normal on this machine)."""
+    slowly (ple_jax.rng measured 3.5 s for one jax.random.normal on this machine)."""
     d, n, T = cfg.embd_dim, cfg.n_head, 2 * t
     shapes = {"embed": (b, T, d)}
     for i in range(cfg.n_layer):

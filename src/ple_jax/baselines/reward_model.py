@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from ple_jax.adapt import rng
+from ple_jax import rng
 from ple_jax.data.episodes import gather_segments
 from ple_jax.data.labels import WinnerLoser
 from ple_jax.diffusion.schedule import Schedule
@@ -142,7 +142,7 @@ class RewardTrainState:
 
 def draw_pairs(b: Array, diffused: Array, pairs: WinnerLoser, row: Array, batch_size: int, horizon: int) -> tuple[Array, Array]:
     """One user's minibatch of decided pairs, uniform over its valid rows, from random words b [≥ B]
-    (ple_jax.adapt.rng: one threefry call per step compiles far faster than one per draw): x_w, x_l [B, H, D]."""
+    (ple_jax.rng: one threefry call per step compiles far faster than one per draw): x_w, x_l [B, H, D]."""
     pick = rng.pick_valid(b[:batch_size], pairs.valid[row])
     x_w = gather_segments(diffused, pairs.episode_w[row, pick], pairs.start_w[row, pick], horizon)
     x_l = gather_segments(diffused, pairs.episode_l[row, pick], pairs.start_l[row, pick], horizon)

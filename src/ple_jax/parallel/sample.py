@@ -19,7 +19,7 @@ import numpy as np
 from jax.sharding import PartitionSpec as P
 from tqdm.auto import tqdm
 
-from ple_jax.adapt.rng import seed_key
+from ple_jax.rng import seed_key
 from ple_jax.config import SampleConfig
 from ple_jax.diffusion.sampling import ple_guided_eps, sample
 from ple_jax.diffusion.schedule import Schedule

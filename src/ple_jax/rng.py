@@ -1,4 +1,5 @@
-"""Random draws of preference inversion from ONE `jax.random.bits` call per row and step.
+"""Random draws from ONE `jax.random.bits` call per row and step (preference inversion, the baselines' trainers,
+the row keys of adaptation and sampling sweeps: `seed_key`).
 
 Why not jax.random.normal / randint / categorical directly: each of them is its own threefry
 instance, and XLA:CPU compiles a threefry instance slowly (measured on the project's 2-core CPU:
