@@ -285,7 +285,7 @@ class Bench:
     def sample(self, variant_dtype: str, n_users: int) -> dict:
         from ple_jax.config import SampleConfig
         from ple_jax.models.planner import Planner
-        from ple_jax.parallel import sample_users
+        from ple_jax.diffusion import sample_users
 
         rng = np.random.default_rng(0)
         z = rng.random((2, n_users, self.mcfg.d_e)).astype(np.float32)

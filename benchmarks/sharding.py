@@ -51,7 +51,7 @@ def run_mesh(b: Bench, a, mesh, pairs) -> dict:
     from ple_jax.adapt import adapt_users, plan_adapt
     from ple_jax.config import SampleConfig
     from ple_jax.models.planner import Planner
-    from ple_jax.parallel import sample_users
+    from ple_jax.diffusion import sample_users
 
     ad = b.adapter(a.variant, a.steps_per_call, n_steps=a.steps)
     ids = np.arange(a.users, dtype=np.int32)

@@ -163,7 +163,7 @@ class SampleConfig:
     u: float = 0.02
     v: float = 0.2
     noise_scale: float = 0.5
-    # Scale (ple_jax.parallel.sample_users): users per compiled call, as in AdaptConfig.
+    # Scale (ple_jax.diffusion.sample_users): users per compiled call, as in AdaptConfig.
     max_users_per_call: int | None = struct.field(pytree_node=False, default=None)
     memory_budget_bytes: int | None = struct.field(pytree_node=False, default=None)
 

@@ -15,7 +15,8 @@ sys.path.insert(0, os.path.dirname(__file__))
 import _setup  # noqa: E402
 
 from ple_jax.adapt import adapt_users, make_adapt, plan_adapt  # noqa: E402
-from ple_jax.parallel import initialize_distributed, sample_users, user_mesh  # noqa: E402
+from ple_jax.diffusion import sample_users  # noqa: E402
+from ple_jax.parallel import initialize_distributed, user_mesh  # noqa: E402
 
 
 def main(out: str) -> None:

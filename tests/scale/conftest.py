@@ -13,7 +13,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 import _setup  # noqa: E402
 
 from ple_jax.adapt import adapt_users, make_adapt, plan_adapt  # noqa: E402
-from ple_jax.parallel import sample_users  # noqa: E402
+from ple_jax.diffusion import sample_users  # noqa: E402
 
 
 @pytest.fixture(scope="session")

@@ -9,11 +9,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ple_jax.adapt import PRIORS, AdaptData, adapt_users, make_adapt, plan_adapt
+from ple_jax.adapt import PRIORS, AdaptData, adapt_users, make_adapt, plan_adapt, sweep_adapt
 from ple_jax.adapt.inversion import default_hyper
-from ple_jax.diffusion import ple_guided_eps, sample
+from ple_jax.diffusion import ple_guided_eps, sample, sample_users, sweep_sample
 from ple_jax.errors import PleInputError
-from ple_jax.parallel import plan_rows, product_grid, sample_users, sweep_adapt, sweep_sample
+from ple_jax.parallel import plan_rows, product_grid
 from ple_jax.parallel.memory import row_chunks
 
 IDS = jnp.arange(_setup.N_USERS)

@@ -1,5 +1,5 @@
 """`ple-jax ablate`: the paper's PLE ablations on one task — prior × adaptation seed × N_adapt in compiled
-adaptation sweeps (parallel.sweep_adapt: grid points are rows of one program), then every adapted PLE pair
+adaptation sweeps (adapt.sweep_adapt: grid points are rows of one program), then every adapted PLE pair
 under every guidance weight u, all rows in ONE compiled rollout.
 
     ple-jax ablate --checkpoint runs/hopper-mr/pretrain --dataset runs/hopper-mr/hopper-medium-replay.hdf5 \
@@ -100,7 +100,8 @@ def _adapt_rows(c: Ablate, pre, data, pairs, key, ids) -> tuple:
 
     from ple_jax.adapt.inversion import anchors_for, make_adapt, paired_loss
     from ple_jax.cli.compare import fit_chunk
-    from ple_jax.parallel.sweep import product_grid, sweep_adapt
+    from ple_jax.adapt.sweep import sweep_adapt
+    from ple_jax.parallel.grid import product_grid
 
     planner, schedule = pre.trainer.planner, pre.trainer.schedule
     rows, zw, zl = [], [], []

@@ -1,9 +1,12 @@
 """Plans for many users in few compiled calls: rows (users, or users × sweep points) in chunks that
-fit a memory budget, optionally sharded over a device mesh.
+fit a memory budget, optionally sharded over a device mesh (ple_jax.parallel: memory planning, sharding).
 
 Row r gets key ``fold_in(seed_key(key, seed_r), user_id_r)`` (seed_key(key, 0) = key,
 seed_key(key, s) = fold_in(key, s); seeds default to 0), its own z_w, z_l and guidance weights u_r, v_r, and N start states, so its plans do
-not depend on the chunking, the mesh or the other rows (tests/scale/test_chunking.py).
+not depend on the chunking, the mesh or the other rows (tests/scale/test_batching.py).
+
+`sweep_sample`: seed s, u, v of a grid point (ple_jax.parallel.product_grid) give the plans of
+``sample_users(..., u=u, v=v, key=fold_in(key, s))``, every (point, user) a row of the same program.
 """
 
 from __future__ import annotations
@@ -19,15 +22,18 @@ import numpy as np
 from jax.sharding import PartitionSpec as P
 from tqdm.auto import tqdm
 
-from ple_jax.rng import seed_key
 from ple_jax.config import SampleConfig
 from ple_jax.diffusion.sampling import ple_guided_eps, sample
 from ple_jax.diffusion.schedule import Schedule
 from ple_jax.errors import require
 from ple_jax.models.planner import Planner
+from ple_jax.parallel.grid import grid_size
 from ple_jax.parallel.memory import ChunkPlan, device_budget, plan_rows, row_chunks
 from ple_jax.parallel.sharding import mesh_axis, put, to_host
+from ple_jax.rng import seed_key
 from ple_jax.types import Array, Params, PRNGKey
+
+SAMPLE_AXES = ("seed", "u", "v")
 
 
 def make_sample_rows(planner: Planner, cfg: SampleConfig, clip: bool = True, shared_starts: bool = False) -> Callable:
@@ -135,3 +141,25 @@ def sample_users(
         out.append(to_host(plan.run(shared, take(idx)))[:n_real])
     plans = np.concatenate(out)
     return (plans, plan) if return_plan else plans
+
+
+def sweep_sample(planner, params, schedule, cfg, z_w: Array, z_l: Array, x_cond: Array, key: PRNGKey, grid: dict, **sample_kwargs) -> np.ndarray:
+    """Plans for every user at every grid point -> [G, U, N, H, D].
+
+    z_w, z_l [U, d_e] (one PLE pair per user; for per-point PLEs, e.g. from adapt.sweep_adapt, call
+    sample_users on the flattened rows); x_cond [N, D'] or [U, N, D']; grid {'seed', 'u', 'v'}.
+    """
+    g = grid_size(grid, SAMPLE_AXES, "sweep_sample")
+    z_w, z_l = np.asarray(z_w), np.asarray(z_l)
+    u = z_w.shape[0]
+    user_ids = np.asarray(sample_kwargs.pop("user_ids", np.arange(u)), np.int32)
+    rep = lambda name, d: np.repeat(np.asarray(grid.get(name, np.full(g, d)), np.float32), u)
+    x = np.asarray(x_cond)
+    plans = sample_users(planner, params, schedule, cfg, np.tile(z_w, (g, 1)), np.tile(z_l, (g, 1)),
+                         x if x.ndim == 2 else np.tile(x, (g, 1, 1)), key, user_ids=np.tile(user_ids, g),
+                         u=rep("u", float(cfg.u)), v=rep("v", float(cfg.v)),
+                         seeds=np.repeat(np.asarray(grid.get("seed", np.zeros(g)), np.int32), u), **sample_kwargs)
+    return plans.reshape((g, u) + plans.shape[1:])
+
+
+__all__ = ["SAMPLE_AXES", "SamplePlan", "make_sample_rows", "sample_users", "sweep_sample"]
