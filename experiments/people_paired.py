@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ple_jax.cli.compare import paired_difference
 from ple_jax.evaluate.results import mean_se as results_mean_se
+from ple_jax.evaluate.results import paired_difference
 
 
 def per_episode(run: Path, method: str) -> tuple[dict, dict, list]:

@@ -122,7 +122,7 @@ def test_steer_command_writes_report_and_plot(toy, capsys):
         assert set(np.asarray(lab.episode_1)) <= set(r["top_episodes"]) and set(np.asarray(lab.episode_2)) <= set(r["bottom_episodes"])
     assert "PLE lift" in capsys.readouterr().out
     # each person's best episode's z as a PLE file (z_w = z_l), for `ple-jax evaluate --ple --people-dataset`
-    from ple_jax.cli.core import load_ple
+    from ple_jax.adapt.io import load_ple
 
     oracle = load_ple(out / "oracle-ple.json", d_e=4)
     for name, (zw, zl) in oracle.items():

@@ -5,6 +5,7 @@ hyper-parameters (learning rates, dropout, guidance weights) are traced so a swe
 from __future__ import annotations
 
 import dataclasses
+import json
 from typing import Literal
 
 from flax import struct
@@ -181,6 +182,17 @@ class SampleConfig:
 def to_dict(cfg) -> dict:
     """A config as plain JSON-able data (tuples become lists)."""
     return dataclasses.asdict(cfg)
+
+
+def jsonable(x):
+    """x as plain JSON data: configs (any dataclass) through to_dict, what JSON cannot hold as its str."""
+    return json.loads(json.dumps(x, default=lambda o: to_dict(o) if dataclasses.is_dataclass(o) else str(o)))
+
+
+def fit_chunk(cfg, n_steps: int):
+    """A trainer config (n_steps, chunk_size: AdaptConfig, the baselines' RewardConfig, DPOConfig, PTConfig) with
+    n_steps and a chunk no longer than the run, so N updates below the default chunk run N, not a whole chunk."""
+    return cfg.replace(n_steps=n_steps, chunk_size=min(cfg.chunk_size, n_steps))
 
 
 def from_dict(cls, d: dict):

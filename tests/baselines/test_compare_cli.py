@@ -86,7 +86,7 @@ def test_compare_runs_end_to_end_scores_people_closed_loop_and_short_runs_fit_on
             np.testing.assert_allclose(rows[name]["people_utility"][person]["per_episode"], np.ravel(crit["utility"]["per_episode"]), rtol=1e-6)
     md = (out / "compare.md").read_text()
     # PLE minus the unadapted planner, paired episode by episode (same seeds, same start states)
-    from ple_jax.cli.compare import paired_difference
+    from ple_jax.evaluate.results import paired_difference
 
     for person in ("eastbound", "westbound"):
         a, b = (np.asarray(rows[m]["people_utility"][person]["per_episode"]) for m in ("ple", "diffuser"))
@@ -105,7 +105,7 @@ def test_compare_runs_end_to_end_scores_people_closed_loop_and_short_runs_fit_on
             (step, mean, _), = table[person][name]
             assert step == doc["checkpoint_step"] and mean == rows[name]["people_utility"][person]["mean"]
     # the inverted PLEs are kept as a PLE file: executing it with `evaluate` on the same seed reproduces PLE's episodes
-    from ple_jax.cli.core import load_ple
+    from ple_jax.adapt.io import load_ple
 
     ples = load_ple(out / "adapted-ple.json", 4)
     saved = json.loads((out / "adapted-ple.json").read_text())

@@ -10,7 +10,7 @@ Files:
   run dir      <run>/checkpoints/<step>/ (Orbax; configs in its JSON meta) and <run>/metrics.jsonl
   labels       JSON `ple_jax.labels/1` (data/labels.py): per user, query pairs of (episode, start) segments,
                and the dataset they index (episode count, content SHA-256), refused on another --dataset
-  PLE file     JSON `ple_jax.ple/1`: per user z_w, z_l [d_e] and the final inversion loss, and the dataset
+  PLE file     JSON `ple_jax.ple/1` (adapt/io.py): per user z_w, z_l [d_e] and the final inversion loss, and the dataset
   plans        .npz with observations [U, n, H, S] (and actions [U, n, H, A]) in the dataset's units
 
 Bad input stops with one line `error: ...` naming the file or field, exit status 2, before any work.

@@ -23,7 +23,7 @@ import dataclasses
 import time
 from pathlib import Path
 
-from ple_jax.config import AdaptConfig, SampleConfig
+from ple_jax.config import AdaptConfig, SampleConfig, fit_chunk, jsonable
 from ple_jax.errors import require
 
 FORMAT = "ple_jax.ablate/1"
@@ -99,7 +99,6 @@ def _adapt_rows(c: Ablate, pre, data, pairs, key, ids) -> tuple:
     import jax
 
     from ple_jax.adapt.inversion import anchors_for, make_adapt, paired_loss
-    from ple_jax.cli.compare import fit_chunk
     from ple_jax.adapt.sweep import sweep_adapt
     from ple_jax.parallel.grid import product_grid
 
@@ -131,17 +130,18 @@ def run_ablate(c: Ablate) -> dict:
 
     from ple_jax.baselines.base import make_data
     from ple_jax.checkpoint import write_json_atomic
-    from ple_jax.cli.compare import _finite_or_none, labels_for, preflight, utility_entry
-    from ple_jax.data.labels import to_winner_loser, user_ids
+    from ple_jax.data.labels import labels_for_run, to_winner_loser, user_ids
     from ple_jax.evaluate.agents import diffusion_agent, ple_eps_builder, ple_states
-    from ple_jax.evaluate.results import user_summary
+    from ple_jax.evaluate.results import finite_or_none, user_summary, utility_entry
     from ple_jax.evaluate.sweep import EvalConfig, run_evaluation
-    from ple_jax.evaluate.tasks import task_reference
+    from ple_jax.evaluate.tasks import check_task_run, task_reference
     from ple_jax.pretrain import load_pretrained
 
     _check_static(c)
-    task, env, horizon, d4rl = preflight(c)
-    labels, source = labels_for(c, d4rl.episodes, horizon)
+    task, env, horizon, d4rl = check_task_run(c.task, c.checkpoint, c.dataset, c.replan_every, c.step)
+    labels, source = labels_for_run(d4rl.episodes, horizon, labels=c.labels, dataset=c.dataset, users=c.users,
+                                    allow_dataset_mismatch=c.allow_dataset_mismatch, teacher_queries=c.teacher_queries,
+                                    teacher_seed=c.teacher_seed, n_query=c.n_query)
     require(len(labels) == 1, f"{source}: ablate adapts one user; pick one with --users (has {sorted(labels)})")
     pairs = to_winner_loser(list(labels.values()))
     reference = task_reference(task, c.reference_random, c.reference_expert)
@@ -177,7 +177,7 @@ def run_ablate(c: Ablate) -> dict:
         r["z_w"], r["z_l"] = zw[src[i]].tolist(), zl[src[i]].tolist()  # the row's inverted PLE pair [d_e] each
         if criteria is not None:
             r["utility"] = utility_entry(run.criteria["utility"][i])
-            r["features"] = {k.removeprefix("feature/"): _finite_or_none(v[i]) for k, v in run.criteria.items() if k.startswith("feature/")}
+            r["features"] = {k.removeprefix("feature/"): finite_or_none(v[i]) for k, v in run.criteria.items() if k.startswith("feature/")}
     doc = {
         "format": FORMAT,
         "task": task,
@@ -192,7 +192,7 @@ def run_ablate(c: Ablate) -> dict:
         "eval_wall_s": run.wall_s,
         "eval_compile_s": run.compile_s,
         "rows": rows,
-        "config": _jsonable(c),
+        "config": jsonable(dataclasses.asdict(c)),
         "device": str(jax.devices()[0]),
         "jax_version": jax.__version__,
     }
@@ -205,12 +205,6 @@ def run_ablate(c: Ablate) -> dict:
     print(md)
     print(f"-> {out}/ablate.json, {out}/ablate.md, {out}/ablate.png")
     return doc
-
-
-def _jsonable(c) -> dict:
-    from ple_jax.cli.compare import _jsonable as j
-
-    return j(dataclasses.asdict(c))
 
 
 def _score(r: dict) -> float:

@@ -26,7 +26,7 @@ from ple_jax.baselines.dpo import DPOConfig
 from ple_jax.baselines.iql import IQLConfig
 from ple_jax.baselines.preference_transformer import PTConfig
 from ple_jax.baselines.reward_model import GuidanceConfig, RewardConfig
-from ple_jax.config import AdaptConfig, SampleConfig, to_dict
+from ple_jax.config import AdaptConfig, SampleConfig, fit_chunk, jsonable, to_dict
 from ple_jax.errors import require
 
 FORMAT = "ple_jax.compare/1"
@@ -88,12 +88,6 @@ class Compare:
     progress: bool = True
 
 
-def fit_chunk(cfg, n_steps: int):
-    """cfg with n_steps and a chunk no longer than the run (so N updates below the default chunk run N, not
-    a whole chunk)."""
-    return cfg.replace(n_steps=n_steps, chunk_size=min(cfg.chunk_size, n_steps))
-
-
 def method_configs(c: Compare) -> dict[str, dict]:
     """Config keywords of each METHODS factory; N_adapt applies to every alignment method."""
     n = c.n_adapt
@@ -127,62 +121,6 @@ def _check_static(c: Compare) -> None:
     c.sample.validate()
 
 
-def labels_for(c, episodes, horizon: int):
-    """{user: PreferenceLabels} (validated against the dataset, cut to --n-query); a label file that records
-    another dataset than --dataset is refused unless --allow-dataset-mismatch."""
-    import numpy as np
-
-    from ple_jax.data.episodes import dataset_identity
-    from ple_jax.data.labels import check_labels_dataset, load_label_file, validate_labels
-
-    if c.labels is not None:
-        users, h, recorded = load_label_file(c.labels)
-        require(h == horizon, f"{c.labels}: horizon {h} but the checkpoint's model.horizon is {horizon}")
-        check_labels_dataset(recorded, dataset_identity(episodes), c.labels, c.dataset, c.allow_dataset_mismatch)
-        names = list(c.users) or list(users)
-        unknown = [n for n in names if n not in users]
-        require(not unknown, f"{c.labels}: unknown users {unknown}; known: {sorted(users)}")
-        users = {n: users[n] for n in names}
-        source = str(c.labels)
-    else:
-        from ple_jax.data.teacher import scripted_teacher
-
-        require(not c.users, "--users needs --labels")
-        users = {"teacher": scripted_teacher(c.teacher_seed, episodes, c.teacher_queries, horizon)}
-        source = f"scripted teacher (seed {c.teacher_seed})"
-    lengths = np.asarray(episodes.lengths)
-    out = {}
-    for name, lab in users.items():
-        validate_labels(lab, lengths, horizon, f"{source} users.{name}")
-        if c.n_query:
-            require(lab.num_pairs >= c.n_query, f"{source} users.{name}: {lab.num_pairs} pairs, fewer than --n-query {c.n_query}")
-            lab = lab.take(c.n_query)
-        out[name] = lab
-    return out, source
-
-
-def preflight(c) -> tuple:
-    """Checks of a command with checkpoint / task / dataset / replan_every / step fields (compare, ablate)
-    before any work -> (task name, env, the checkpoint's horizon, the loaded D4RL data)."""
-    from ple_jax import checkpoint as ckpt
-    from ple_jax.cli.evaluate import check_checkpoint_fits_task
-    from ple_jax.data.d4rl import load_d4rl
-    from ple_jax.evaluate.tasks import canonical_task, make_task_env
-
-    task = canonical_task(c.task)
-    env = make_task_env(task)
-    run_dir = Path(c.checkpoint)
-    ck = run_dir / "checkpoints" if (run_dir / "checkpoints").is_dir() else run_dir
-    _, meta = ckpt.read_meta(ckpt.manager(ck, create=False), c.step)
-    check_checkpoint_fits_task(c.checkpoint, meta["model"], task, env)
-    horizon, variant = int(meta["model"]["horizon"]), meta["model"].get("variant", "states")
-    limit = horizon if variant == "joint" else horizon - 1
-    require(1 <= c.replan_every <= limit, f"--replan-every must be in [1, {limit}] for the checkpoint's horizon {horizon}, got {c.replan_every}")
-    require(Path(c.dataset).is_file(), f"{c.dataset}: dataset file not found")
-    d4rl, _ = load_d4rl(c.dataset, horizon=horizon)
-    return task, env, horizon, d4rl
-
-
 def run_compare(c: Compare) -> dict:
     import jax
     import numpy as np
@@ -191,16 +129,18 @@ def run_compare(c: Compare) -> dict:
     from ple_jax.baselines.registry import METHODS
     from ple_jax.checkpoint import write_json_atomic
     from ple_jax.data.episodes import dataset_identity
-    from ple_jax.data.labels import to_winner_loser, user_ids
-    from ple_jax.evaluate.results import write_results
+    from ple_jax.data.labels import labels_for_run, to_winner_loser, user_ids
+    from ple_jax.evaluate.results import utility_entry, write_results
     from ple_jax.evaluate.sweep import EvalConfig, results_from_run, run_evaluation
-    from ple_jax.evaluate.tasks import task_reference
+    from ple_jax.evaluate.tasks import check_task_run, task_reference
     from ple_jax.pretrain import load_pretrained
 
     _check_static(c)
-    task, env, horizon, d4rl = preflight(c)
+    task, env, horizon, d4rl = check_task_run(c.task, c.checkpoint, c.dataset, c.replan_every, c.step)
     episodes = d4rl.episodes
-    labels, label_source = labels_for(c, episodes, horizon)
+    labels, label_source = labels_for_run(episodes, horizon, labels=c.labels, dataset=c.dataset, users=c.users,
+                                          allow_dataset_mismatch=c.allow_dataset_mismatch, teacher_queries=c.teacher_queries,
+                                          teacher_seed=c.teacher_seed, n_query=c.n_query)
     names = list(labels)
     ids = user_ids(names, label_source)  # [U]: a user's adaptation and evaluation noise are keyed by its name, not its row
     pairs = to_winner_loser([labels[n] for n in names])
@@ -234,7 +174,7 @@ def run_compare(c: Compare) -> dict:
         agent = method.agent(pre, state) if name == "pt_iql" else method.agent(pre, state, c.replan_every)
         run = run_evaluation(env, agent, method.eval_state(state), eval_cfg, criteria=criteria, user_ids=ids)
         doc = results_from_run(run, names, task, name, reference, eval_cfg, config={"checkpoint": str(c.checkpoint), "labels": label_source,
-                               "method": _jsonable(configs[name])}, n_query=c.n_query or None)
+                               "method": jsonable(configs[name])}, n_query=c.n_query or None)
         write_results(out / "results" / f"{name}.json", doc)
         if name == "ple":
             write_adapted_ple(out / "adapted-ple.json", state, names, c, pre.step, adapt_seed, {"path": str(c.dataset), **dataset_identity(episodes)})
@@ -274,7 +214,7 @@ def run_compare(c: Compare) -> dict:
             "dataset": str(c.dataset),
             "reference": None if reference is None else {"random": reference.random, "expert": reference.expert, "source": reference.source},
             "eval": {"episodes": c.episodes, "seeds": list(eval_cfg.seeds), "n_steps": c.n_steps, "replan_every": c.replan_every},
-            "config": _jsonable(dataclasses.asdict(c)),
+            "config": jsonable(dataclasses.asdict(c)),
             "rows": rows,
             "complete": len(rows) == len(c.methods),  # rewritten after every method: a killed run keeps its finished rows
             "device": str(jax.devices()[0]),
@@ -299,52 +239,11 @@ def write_adapted_ple(path: Path, state, names: list, c: Compare, step: int, see
     dataset's identity when given)."""
     import numpy as np
 
-    from ple_jax.checkpoint import write_json_atomic
-    from ple_jax.cli.core import ple_document
+    from ple_jax.adapt.io import write_ple
 
     last = np.asarray(state.metrics["adapt/loss"])[:, -1]  # [U]: the last chunk's mean inversion loss
-    write_json_atomic(path, ple_document(c.checkpoint, step, c.labels, to_dict(fit_chunk(c.adapt, c.n_adapt)), seed, names,
-                                         np.asarray(state.z_w), np.asarray(state.z_l), last, dataset=dataset))
-
-
-def utility_entry(x) -> dict:
-    """One user's utility over episodes [E] (NaN: no full segment): mean, s.e., episodes and the per-episode list."""
-    return {**_nan_mean_se(x), "per_episode": _finite_or_none(x)}
-
-
-def _finite_or_none(x) -> list:
-    import numpy as np
-
-    return [float(a) if np.isfinite(a) else None for a in np.asarray(x, np.float64).reshape(-1)]
-
-
-def paired_difference(a: list, b: list) -> dict:
-    """Mean ± s.e. of a − b over the episodes where both are finite (None: no full segment). Episodes of the same
-    index start from the same state: compare evaluates every method on the same seeds."""
-    import numpy as np
-
-    require(len(a) == len(b), f"paired_difference: {len(a)} and {len(b)} episodes")
-    return _nan_mean_se([x - y for x, y in zip(a, b) if x is not None and y is not None] or [np.nan])
-
-
-def _nan_mean_se(x) -> dict:
-    import numpy as np
-
-    v = np.asarray(x, np.float64).reshape(-1)
-    v = v[np.isfinite(v)]
-    return {"mean": float(v.mean()) if v.size else None, "se": float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else None,
-            "episodes": int(v.size)}
-
-
-def _tail_mean(v) -> float:
-    import numpy as np
-
-    v = np.asarray(v, np.float64)
-    return float(v[:, -max(1, v.shape[1] // 10):].mean())
-
-
-def _jsonable(x):
-    return json.loads(json.dumps(x, default=lambda o: to_dict(o) if dataclasses.is_dataclass(o) else str(o)))
+    write_ple(path, c.checkpoint, step, c.labels, to_dict(fit_chunk(c.adapt, c.n_adapt)), seed, names, np.asarray(state.z_w),
+              np.asarray(state.z_l), last, dataset=dataset)
 
 
 def _fmt(m, s) -> str:
@@ -385,6 +284,8 @@ def format_table(rows: list[dict]) -> str:
 
 
 def format_markdown(doc: dict) -> str:
+    from ple_jax.evaluate.results import paired_difference
+
     ref = doc["reference"]
     head = (f"**{doc['task']}**, N_query = {doc['n_query']}, {len(doc['users'])} user(s) ({doc['labels']}), "
             f"{doc['eval']['episodes']} episodes × {len(doc['eval']['seeds'])} seed(s) per user, device {doc['device']}; "

@@ -12,9 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ple_jax.config import AdaptConfig, DiffusionConfig, ModelConfig, PretrainConfig, SampleConfig, to_dict
-from ple_jax.errors import PleInputError, require
-
-PLE_FORMAT = "ple_jax.ple/1"
+from ple_jax.errors import require
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,24 +67,18 @@ class Sample:
     seed: int = 0
 
 
-def _load_dataset(path: Path, horizon: int):
-    from ple_jax.data.d4rl import load_d4rl
-
-    require(Path(path).is_file(), f"{path}: dataset file not found")
-    data, report = load_d4rl(path, horizon=horizon)
-    return data.episodes, report
-
-
 def run_pretrain(c: Pretrain) -> None:
     """Nothing is created (no run directory) unless every check of the configs and the dataset passes."""
     import jax
+    from ple_jax.data.d4rl import load_dataset
     from ple_jax.data.normalization import KINDS
     from ple_jax.pretrain import fit, make_pretrain
 
     trainer = make_pretrain(c.model, c.diffusion, c.pretrain)  # validates the configs first
     require(c.normalizer in KINDS, f"--normalizer must be one of {'|'.join(KINDS)}, got {c.normalizer!r}")
     require(c.max_minutes is None or c.max_minutes > 0, f"--max-minutes must be > 0, got {c.max_minutes}")
-    episodes, report = _load_dataset(c.dataset, c.model.horizon)
+    d4rl, report = load_dataset(c.dataset, c.model.horizon)
+    episodes = d4rl.episodes
     print(f"{c.dataset}: {episodes.num_episodes} episodes ({report.num_short} shorter than horizon {c.model.horizon}, skipped)")
     budget = None if c.max_minutes is None else 60.0 * c.max_minutes
     state, _ = fit(trainer, episodes, jax.random.PRNGKey(c.seed), run_dir=c.run_dir, normalizer_kind=c.normalizer,
@@ -98,10 +90,11 @@ def run_adapt(c: Adapt) -> None:
     import jax
     import jax.numpy as jnp
     from ple_jax.adapt import adapt_users, anchors_for, make_adapt
-    from ple_jax.parallel import user_mesh
-    from ple_jax.checkpoint import write_json_atomic
+    from ple_jax.adapt.io import write_ple
+    from ple_jax.data.d4rl import load_dataset
     from ple_jax.data.episodes import dataset_identity
     from ple_jax.data.labels import check_labels_dataset, load_label_file, to_winner_loser, user_ids, validate_labels
+    from ple_jax.parallel import user_mesh
     from ple_jax.pretrain import load_pretrained, prepare_data
 
     c.adapt.validate()
@@ -109,7 +102,7 @@ def run_adapt(c: Adapt) -> None:
     mcfg = pre.trainer.model_cfg
     users, horizon, recorded = load_label_file(c.labels)
     require(horizon == mcfg.horizon, f"{c.labels}: horizon {horizon} but the checkpoint's model.horizon is {mcfg.horizon}")
-    episodes, _ = _load_dataset(c.dataset, mcfg.horizon)
+    episodes = load_dataset(c.dataset, mcfg.horizon)[0].episodes
     identity = dataset_identity(episodes)
     check_labels_dataset(recorded, identity, c.labels, c.dataset, c.allow_dataset_mismatch)
     for name, lab in users.items():
@@ -140,8 +133,7 @@ def run_adapt(c: Adapt) -> None:
         partial.save(g, np.asarray(st.z_w), np.asarray(st.z_l), np.asarray(h[-1]))
     parts = [partial.load(g) for g in range(len(groups))]
     z_w, z_l, last = (np.concatenate([p[i] for p in parts]) for i in range(3))
-    write_json_atomic(c.out, ple_document(c.checkpoint, pre.step, c.labels, to_dict(c.adapt), c.seed, names, z_w, z_l, last,
-                                          dataset={"path": str(c.dataset), **identity}))
+    write_ple(c.out, c.checkpoint, pre.step, c.labels, to_dict(c.adapt), c.seed, names, z_w, z_l, last, dataset={"path": str(c.dataset), **identity})
     partial.remove()
     print(f"adapted {len(names)} users -> {c.out}")
 
@@ -182,40 +174,11 @@ class _PartialAdapt:
         shutil.rmtree(self.directory, ignore_errors=True)
 
 
-def ple_document(checkpoint, step: int, labels, adapt: dict, seed: int, names: list, z_w, z_l, final_loss, dataset: dict | None = None) -> dict:
-    """A PLE file (ple_jax.ple/1, what load_ple reads): per user z_w, z_l [d_e] of the rows of [U, d_e] and the
-    last inversion loss [U], with the run that made them; dataset: {"path", "episodes", "fingerprint"} of the
-    dataset the labels were inverted on (data.episodes.dataset_identity), recorded when given."""
-    doc = {
-        "format": PLE_FORMAT, "checkpoint": str(checkpoint), "checkpoint_step": step, "labels": str(labels), "adapt": adapt, "seed": seed,
-        "users": {n: {"z_w": np.asarray(z_w[i]).tolist(), "z_l": np.asarray(z_l[i]).tolist(), "final_loss": float(final_loss[i])}
-                  for i, n in enumerate(names)},
-    }
-    if dataset is not None:
-        doc["dataset"] = dict(dataset)
-    return doc
-
-
-def load_ple(path: Path, d_e: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    require(Path(path).is_file(), f"{path}: PLE file not found")
-    try:
-        doc = json.loads(Path(path).read_text())
-    except json.JSONDecodeError as e:
-        raise PleInputError(f"{path}: not valid JSON ({e})") from None
-    require(doc.get("format") == PLE_FORMAT, f"{path}: 'format' must be {PLE_FORMAT!r}")
-    out = {}
-    for name, u in doc.get("users", {}).items():
-        zw, zl = np.asarray(u.get("z_w"), np.float32), np.asarray(u.get("z_l"), np.float32)
-        require(zw.shape == (d_e,) and zl.shape == (d_e,), f"{path}: users.{name}: z_w, z_l must have d_e={d_e} numbers")
-        require(bool(np.isfinite(zw).all() and np.isfinite(zl).all()), f"{path}: users.{name}: z has NaN/inf")
-        out[name] = (zw, zl)
-    require(bool(out), f"{path}: no users")
-    return out
-
-
 def run_sample(c: Sample) -> None:
     import jax
     import jax.numpy as jnp
+    from ple_jax.adapt.io import load_ple
+    from ple_jax.data.d4rl import load_dataset
     from ple_jax.diffusion import ple_guided_eps, sample
     from ple_jax.pretrain import load_pretrained
 
@@ -227,7 +190,7 @@ def run_sample(c: Sample) -> None:
     names = list(c.users) or list(ples)
     unknown = [n for n in names if n not in ples]
     require(not unknown, f"{c.ple}: unknown users {unknown}; known: {sorted(ples)}")
-    episodes, _ = _load_dataset(c.dataset, mcfg.horizon)
+    episodes = load_dataset(c.dataset, mcfg.horizon)[0].episodes
     rng = np.random.default_rng(c.seed)
     starts = np.asarray(episodes.observations)[rng.integers(0, episodes.num_episodes, c.n), 0]  # [n, S]
     s, d = mcfg.obs_dim, mcfg.transition_dim

@@ -35,16 +35,17 @@ class Diagnose:
 def run_diagnose(c: Diagnose) -> None:
     import numpy as np
 
+    from ple_jax.adapt.io import load_ple
     from ple_jax.analysis.diagnose import diagnose, plot_diagnosis
     from ple_jax.checkpoint import write_json_atomic
-    from ple_jax.cli.core import _load_dataset, load_ple
+    from ple_jax.data.d4rl import load_dataset
     from ple_jax.data.labels import load_labels, validate_labels
     from ple_jax.pretrain import load_pretrained, prepare_data
 
     cfg = c.config.validate()
     pre = load_pretrained(c.checkpoint, c.step)
     mcfg = pre.trainer.model_cfg
-    episodes, _ = _load_dataset(c.dataset, mcfg.horizon)
+    episodes = load_dataset(c.dataset, mcfg.horizon)[0].episodes
     labels = None
     if c.labels is not None:
         require(Path(c.labels).is_file(), f"{c.labels}: label file not found")

@@ -83,25 +83,17 @@ def _check_static(c: Evaluate) -> str:
     return method
 
 
-def check_checkpoint_fits_task(checkpoint: Path, model: dict, task: str, env) -> None:
-    """The checkpoint's observation and action sizes must be the task's (before any work)."""
-    s, a = int(env.observation_size), int(env.action_size)
-    require(model["obs_dim"] == s and model["act_dim"] == a,
-            f"{checkpoint}: the checkpoint's model has obs_dim={model['obs_dim']}, act_dim={model['act_dim']} but task "
-            f"{task!r} has observations of size {s} and actions of size {a}; evaluate it on the task it was trained for")
-
-
 def run_evaluate(c: Evaluate) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
     from ple_jax import checkpoint as ckpt
-    from ple_jax.cli.core import load_ple
+    from ple_jax.adapt.io import load_ple
     from ple_jax.data.labels import user_ids
     from ple_jax.evaluate.agents import diffusion_agent, null_eps_builder, ple_eps_builder, ple_states, policy_agent
     from ple_jax.evaluate.results import write_results
     from ple_jax.evaluate.sweep import EvalConfig, measure_reference, results_from_run, run_evaluation
-    from ple_jax.evaluate.tasks import canonical_task, make_task_env, task_reference
+    from ple_jax.evaluate.tasks import canonical_task, check_checkpoint_fits_task, make_task_env, task_reference
     from ple_jax.pretrain import load_pretrained
 
     method = _check_static(c)

@@ -192,7 +192,7 @@ def run_steer(c: Steer) -> dict:
     import numpy as np
 
     from ple_jax.analysis.steer import SteerConfig, clean_pair_labels, oracle_ple, plot_steer, steer_report
-    from ple_jax.cli.core import PLE_FORMAT
+    from ple_jax.adapt.io import PLE_FORMAT
     from ple_jax.checkpoint import write_json_atomic
     from ple_jax.data.d4rl import load_d4rl
     from ple_jax.data.episodes import dataset_identity

@@ -213,6 +213,12 @@ def load_d4rl(path: str | os.PathLike, horizon: int = 1) -> tuple[D4RLData, Load
     return data, report
 
 
+def load_dataset(path: str | os.PathLike, horizon: int) -> tuple[D4RLData, LoadReport]:
+    """load_d4rl of the dataset a command names; a missing file is refused as "<path>: dataset file not found"."""
+    require(Path(path).is_file(), f"{path}: dataset file not found")
+    return load_d4rl(path, horizon=horizon)
+
+
 def describe_d4rl(path: str | os.PathLike) -> dict:
     """Counts and returns of any D4RL-layout file, with its JSON attrs (e.g. a `qd export`'s qd_run)."""
     import json
@@ -316,4 +322,4 @@ def save_d4rl(
         raise
 
 
-__all__ = ["D4RLData", "LoadReport", "load_d4rl", "save_d4rl", "split_points", "pad_flat", "REQUIRED_KEYS", "OPTIONAL_KEYS"]
+__all__ = ["D4RLData", "LoadReport", "load_d4rl", "load_dataset", "save_d4rl", "split_points", "pad_flat", "REQUIRED_KEYS", "OPTIONAL_KEYS"]

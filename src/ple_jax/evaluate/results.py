@@ -44,6 +44,31 @@ def mean_se(x) -> tuple[float | None, float | None, int]:
     return float(v.mean()), se, int(v.size)
 
 
+def nan_mean_se(x) -> dict:
+    """{mean, se, episodes} over the finite entries of x (mean None without any, se None with fewer than two)."""
+    v = np.asarray(x, np.float64).reshape(-1)
+    v = v[np.isfinite(v)]
+    return {"mean": float(v.mean()) if v.size else None, "se": float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else None,
+            "episodes": int(v.size)}
+
+
+def finite_or_none(x) -> list:
+    """x flattened to a list of floats, None where not finite (strict JSON)."""
+    return [float(a) if np.isfinite(a) else None for a in np.asarray(x, np.float64).reshape(-1)]
+
+
+def utility_entry(x) -> dict:
+    """One user's utility over episodes [E] (NaN: no full segment): mean, s.e., episodes and the per-episode list."""
+    return {**nan_mean_se(x), "per_episode": finite_or_none(x)}
+
+
+def paired_difference(a: list, b: list) -> dict:
+    """Mean ± s.e. of a − b over the episodes where both are finite (None: no full segment). Episodes of the same
+    index start from the same state when both runs used the same evaluation seeds (compare evaluates every method so)."""
+    require(len(a) == len(b), f"paired_difference: {len(a)} and {len(b)} episodes")
+    return nan_mean_se([x - y for x, y in zip(a, b) if x is not None and y is not None] or [np.nan])
+
+
 def _listify(x) -> Any:
     """Array -> nested lists with NaN/inf as None (strict JSON)."""
     a = np.asarray(x)

@@ -6,6 +6,10 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+from ple_jax import checkpoint as ckpt
+from ple_jax.data.d4rl import D4RLData, load_dataset
 from ple_jax.data.scores import D4RL_REFERENCES, ScoreReference
 from ple_jax.errors import PleInputError, require
 
@@ -51,3 +55,29 @@ def task_reference(name: str, random: float | None = None, expert: float | None 
 def view_plane(name: str) -> str:
     """Plane a person looks at: 'xz' (side view) for the walkers, 'xy' (top view) for the point mass."""
     return "xy" if canonical_task(name) == "pointmass" else "xz"
+
+
+def check_checkpoint_fits_task(checkpoint: Path, model: dict, task: str, env) -> None:
+    """The checkpoint's observation and action sizes must be the task's (before any work)."""
+    s, a = int(env.observation_size), int(env.action_size)
+    require(model["obs_dim"] == s and model["act_dim"] == a,
+            f"{checkpoint}: the checkpoint's model has obs_dim={model['obs_dim']}, act_dim={model['act_dim']} but task "
+            f"{task!r} has observations of size {s} and actions of size {a}; evaluate it on the task it was trained for")
+
+
+def check_task_run(task: str, checkpoint: Path, dataset: Path, replan_every: int = 1, step: int | None = None) -> tuple[str, object, int, D4RLData]:
+    """Checks of a run of a checkpoint (its `step`, default the latest) on a task and a dataset before any work
+    (ple-jax compare, ablate) -> (task name, env, the checkpoint's horizon, the loaded dataset): the task is known,
+    the checkpoint's sizes are the task's, 1 <= replan_every <= H (H − 1 for the states variant), the dataset loads."""
+    task = canonical_task(task)
+    env = make_task_env(task)
+    run_dir = Path(checkpoint)
+    ck = run_dir / "checkpoints" if (run_dir / "checkpoints").is_dir() else run_dir
+    _, meta = ckpt.read_meta(ckpt.manager(ck, create=False), step)
+    check_checkpoint_fits_task(checkpoint, meta["model"], task, env)
+    horizon, variant = int(meta["model"]["horizon"]), meta["model"].get("variant", "states")
+    limit = horizon if variant == "joint" else horizon - 1
+    require(1 <= replan_every <= limit, f"--replan-every must be in [1, {limit}] for the checkpoint's horizon {horizon}, got {replan_every}")
+    d4rl, _ = load_dataset(dataset, horizon)
+    return task, env, horizon, d4rl
+
