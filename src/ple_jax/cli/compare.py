@@ -17,14 +17,13 @@ ple among the methods also <out>/adapted-ple.json, the inverted z_w, z_l per use
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 
-from ple_jax.baselines.registry import METHOD_NAMES
 from ple_jax.baselines.dpo import DPOConfig
 from ple_jax.baselines.iql import IQLConfig
 from ple_jax.baselines.preference_transformer import PTConfig
+from ple_jax.baselines.registry import METHOD_NAMES
 from ple_jax.baselines.reward_model import GuidanceConfig, RewardConfig
 from ple_jax.config import AdaptConfig, SampleConfig, fit_chunk, jsonable, to_dict
 from ple_jax.errors import require
@@ -244,6 +243,13 @@ def write_adapted_ple(path: Path, state, names: list, c: Compare, step: int, see
     last = np.asarray(state.metrics["adapt/loss"])[:, -1]  # [U]: the last chunk's mean inversion loss
     write_ple(path, c.checkpoint, step, c.labels, to_dict(fit_chunk(c.adapt, c.n_adapt)), seed, names, np.asarray(state.z_w),
               np.asarray(state.z_l), last, dataset=dataset)
+
+
+def _tail_mean(v) -> float:
+    import numpy as np
+
+    v = np.asarray(v, np.float64)
+    return float(v[:, -max(1, v.shape[1] // 10):].mean())
 
 
 def _fmt(m, s) -> str:
