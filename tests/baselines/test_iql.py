@@ -163,11 +163,16 @@ def test_bad_transitions_are_refused():
 
 
 def test_pt_iql_pipeline_wiring(monkeypatch):
-    """pt_iql_users: PT per user -> relabel -> PT's normalisation -> IQL on shared transitions with each
-    user's rewards, user keys fold_in(key, u) / fold_in(key, U + u). The trainers are stubbed (each is
-    tested above and in test_preference_transformer.py); this checks what flows between them."""
+    """PTIQLMethod.adapt (the one PT+IQL pipeline): PT per user -> relabel -> PT's normalisation -> IQL on shared
+    transitions with each user's rewards, user keys fold_in(fold_in(key, id), 0) (PT) and (…, 1) (IQL). The
+    trainers are stubbed (each is tested above and in test_preference_transformer.py); this checks what flows
+    between them."""
+    import types
+
     from ple_jax.baselines import iql as iql_mod
     from ple_jax.baselines import preference_transformer as pt
+    from ple_jax.baselines.base import BaselineData
+    from ple_jax.baselines.methods import PTIQLMethod
     from ple_jax.data.labels import WinnerLoser
 
     obs = np.arange(2 * 5 * 1, dtype=np.float32).reshape(2, 5, 1)
@@ -177,34 +182,61 @@ def test_pt_iql_pipeline_wiring(monkeypatch):
 
     def fake_train_pt_users(cfg, pairs, keys, progress=False):
         seen["pt_keys"], seen["pairs"] = keys, pairs
-        return "pt-params", {"pt/loss": np.zeros((1, 3))}
+        return types.SimpleNamespace(variables=jnp.zeros(3)), {"pt/loss": np.zeros((1, 3))}
 
     def fake_relabel(params, episodes, window=None, chunk=256, progress=False):
-        assert params == "pt-params"
         return planted
 
     def fake_train_iql_users(cfg, transitions, rewards, keys, n_steps, progress=False, history=None):
         seen.update(transitions=transitions, rewards=rewards, iql_keys=keys, n_steps=n_steps)
         history["iql/critic_loss"] = np.zeros((1, 3))
-        return "iql-state"
+        return types.SimpleNamespace(actor=jnp.zeros(3))
 
     monkeypatch.setattr(pt, "train_pt_users", fake_train_pt_users)
     monkeypatch.setattr(pt, "pt_relabel_users", fake_relabel)
     monkeypatch.setattr(iql_mod, "train_iql_users", fake_train_iql_users)
     wl = WinnerLoser(*(jnp.zeros((3, 2), jnp.int32) for _ in range(4)), valid=jnp.ones((3, 2), bool))
-    history = {}
+    pre = types.SimpleNamespace(trainer=types.SimpleNamespace(model_cfg=types.SimpleNamespace(horizon=2)))
     key = jax.random.PRNGKey(7)
-    out = iql_mod.pt_iql_users(pt.PTConfig(obs_dim=1, act_dim=1, query_len=2), CFG, ep, wl, key, 500,
-                               terminated=[True, False], history=history)
-    assert out.pt == "pt-params" and out.iql == "iql-state" and seen["n_steps"] == 500
-    assert seen["pairs"].obs_1.shape == (3, 2, 2, 1)
+    ids = np.asarray([11, 5, 42], np.int32)
+    method = PTIQLMethod(pt=pt.PTConfig(n_steps=2, chunk_size=2), iql=CFG, iql_steps=500, progress=False)
+    out = method.adapt(pre, BaselineData(None, ep, np.asarray([True, False])), wl, key, user_ids=ids)
+    assert seen["n_steps"] == 500 and seen["pairs"].obs_1.shape == (3, 2, 2, 1)
+    assert set(out.metrics) == {"pt/loss", "iql/critic_loss", "time/chunk_s"} and out.metrics["time/chunk_s"].shape == (3, 3)
     want = pt.normalize_rewards(planted, ep.mask, 1000, 0.5)
-    np.testing.assert_allclose(np.asarray(out.rewards), np.asarray(want), rtol=1e-6)
     # episode 0 terminated: 5 transitions (last with mask 0); episode 1 timed out: 3 transitions
     assert seen["transitions"].masks.tolist() == [1, 1, 1, 1, 0, 1, 1, 1]
     np.testing.assert_allclose(np.asarray(seen["rewards"]),
                                np.asarray(want)[:, [0, 0, 0, 0, 0, 1, 1, 1], [0, 1, 2, 3, 4, 0, 1, 2]], rtol=1e-6)
-    fold = lambda i: np.asarray(jax.random.fold_in(key, i))
-    np.testing.assert_array_equal(np.asarray(seen["pt_keys"]), np.stack([fold(i) for i in range(3)]))
-    np.testing.assert_array_equal(np.asarray(seen["iql_keys"]), np.stack([fold(3 + i) for i in range(3)]))
-    assert set(history) == {"pt/loss", "iql/critic_loss"}
+    user = lambda i, part: np.asarray(jax.random.fold_in(jax.random.fold_in(key, i), part))
+    np.testing.assert_array_equal(np.asarray(seen["pt_keys"]), np.stack([user(i, 0) for i in ids]))
+    np.testing.assert_array_equal(np.asarray(seen["iql_keys"]), np.stack([user(i, 1) for i in ids]))
+
+
+def test_pt_iql_user_result_does_not_depend_on_the_number_of_users(toy):
+    """User i's PT + IQL result (its IQL actor, critic and value) is the same adapted alone or among 8 users:
+    every key of a user is drawn from its own id, never from its row or the batch size (tiny configs)."""
+    from ple_jax.baselines.methods import PTIQLMethod
+    from ple_jax.baselines.preference_transformer import PTConfig
+    from ple_jax.data.labels import PreferenceLabels, to_winner_loser, user_ids
+
+    pre, data, _, _, _ = toy
+    rng = np.random.default_rng(3)
+    lengths = np.asarray(data.episodes.lengths)
+    h = pre.trainer.model_cfg.horizon
+    labels = []
+    for _ in range(8):
+        e1, e2 = rng.integers(0, len(lengths), 6), rng.integers(0, len(lengths), 6)
+        s1, s2 = rng.integers(0, lengths[e1] - h + 1), rng.integers(0, lengths[e2] - h + 1)
+        labels.append(PreferenceLabels(*(jnp.asarray(a) for a in (e1, s1, e2, s2)), label=jnp.asarray(rng.integers(0, 2, 6).astype(np.float32))))
+    pairs = to_winner_loser(labels)
+    ids = user_ids([f"person{i}" for i in range(8)])
+    method = PTIQLMethod(pt=PTConfig(embd_dim=8, n_head=1, pref_attn_dim=8, dropout=0.0, batch_size=4, n_steps=2, chunk_size=2),
+                         iql=IQLConfig(hidden=(8,), batch_size=8, chunk_size=2), iql_steps=2, relabel_chunk=64, progress=False)
+    key = jax.random.PRNGKey(5)
+    many = method.adapt(pre, data, pairs, key, user_ids=ids).iql
+    i = 5
+    alone = method.adapt(pre, data, jax.tree_util.tree_map(lambda a: a[i : i + 1], pairs), key, user_ids=ids[i : i + 1]).iql
+    for part in ("actor", "critic", "value"):
+        jax.tree_util.tree_map(lambda a, b: np.testing.assert_allclose(np.asarray(a[0]), np.asarray(b[i]), rtol=1e-5, atol=1e-6),
+                               getattr(alone, part), getattr(many, part))

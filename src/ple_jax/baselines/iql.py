@@ -20,7 +20,8 @@ rather than pulling in distrax / tensorflow-probability for it.
 Observations go in unnormalised (IQL does not normalise them on locomotion); rewards are whatever the
 caller gives (PT+IQL: `preference_transformer.normalize_rewards`). Training is one compiled program
 (init + outer lax.scan over chunks); `train_iql_users` vmaps it over users who share the transitions
-but not the rewards.
+but not the rewards. The whole PT + IQL baseline (PT, relabelling, normalisation, IQL) is one pipeline:
+baselines.methods.PTIQLMethod.adapt.
 """
 
 from __future__ import annotations
@@ -462,59 +463,6 @@ def iql_value(state: IQLState, obs: Array) -> Array:
     return Value(state.hidden).apply(state.value, obs)
 
 
-# ----------------------------------------------------------------------------------------------------
-# the whole PT + IQL baseline for U users
-
-
-@struct.dataclass
-class PTIQLResult:
-    """pt: PTParams [U] · iql: IQLState [U] · rewards: normalised relabelled rewards [U, E, L] (0 on padding)."""
-
-    pt: object
-    iql: IQLState
-    rewards: Array
-
-
-def pt_iql_users(pt_cfg, iql_cfg: IQLConfig, episodes: Episodes, pairs, key: PRNGKey, n_iql_steps: int, *,
-                 terminated=None, max_episode_steps: int = 1000, reward_offset: float = 0.5, window: int | None = None,
-                 relabel_chunk: int = 256, progress: bool = False, history: dict | None = None) -> PTIQLResult:
-    """The PT+IQL baseline for U users, as PreferenceTransformer's code runs it (host-side, not jittable):
-
-    1. train a Preference Transformer per user from scratch on its pairs (`train_pt_users`);
-    2. relabel every step of `episodes` with it (`pt_relabel_users`, PT's "last" mode, window = query_len);
-    3. normalise as PT does before IQL (`normalize_rewards`: · max_episode_steps / (R_max − R_min) + offset);
-    4. IQL per user on the shared transitions with the user's rewards (`train_iql_users`).
-
-    episodes: the offline dataset in env units (PT and IQL see raw observations; the policy then acts
-    on env observations directly). pairs: WinnerLoser [U, N] over `episodes` or PTPairs [U, N, ...].
-    terminated [E]: episodes that ended by termination (D4RLData.terminated); None treats every end as a
-    timeout (no terminal transitions), which biases IQL's values on tasks with early termination.
-    User u's keys are fold_in(key, u) (PT) and fold_in(key, U + u) (IQL), so a user's result does not
-    depend on who else is in the batch. history: receives {"pt/...": [chunks, U], "iql/...": [chunks, U]}.
-    """
-    from ple_jax.baselines import preference_transformer as pt
-    from ple_jax.data.labels import WinnerLoser
-
-    h = pt_cfg.query_len
-    if isinstance(pairs, WinnerLoser):
-        pairs = pt.pairs_from_winner_loser(episodes, pairs, h)
-    u = int(pairs.label.shape[0])
-    ids = jnp.arange(u)
-    pt_keys = jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, ids)
-    iql_keys = jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, u + ids)
-    params, pt_hist = pt.train_pt_users(pt_cfg, pairs, pt_keys, progress=progress)
-    raw = pt.pt_relabel_users(params, episodes, window=window, chunk=relabel_chunk, progress=progress)
-    rewards = pt.normalize_rewards(raw, episodes.mask, max_episode_steps, reward_offset)
-    transitions = episodes_to_transitions(episodes, terminated)
-    iql_hist: dict = {}
-    state = train_iql_users(iql_cfg, transitions, transition_rewards(episodes, rewards, terminated), iql_keys, n_iql_steps,
-                            progress=progress, history=iql_hist)
-    if history is not None:
-        history.update(pt_hist)
-        history.update(iql_hist)
-    return PTIQLResult(params, state, rewards)
-
-
 __all__ = [
     "IQLConfig",
     "IQLState",
@@ -529,8 +477,6 @@ __all__ = [
     "iql_act_fn",
     "iql_q",
     "iql_value",
-    "PTIQLResult",
-    "pt_iql_users",
     "gaussian_log_prob",
     "expectile_loss",
 ]

@@ -331,6 +331,19 @@ class PTIQLMethod:
         return pt.validate(), (self.iql or IQLConfig()).validate()
 
     def adapt(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> PTIQLState:
+        """The PT+IQL baseline for U users, as PreferenceTransformer's code runs it (host-side, not jittable):
+
+        1. train a Preference Transformer per user from scratch on its pairs (`train_pt_users`);
+        2. relabel every step of data.episodes with it (`pt_relabel_users`, PT's "last" mode, window = query_len);
+        3. normalise as PT does before IQL (`normalize_rewards`: · reward_scale_steps / (R_max − R_min) + reward_offset);
+        4. IQL per user on the shared transitions with the user's rewards (`train_iql_users`).
+
+        PT and IQL see data.episodes in env units (the policy then acts on env observations directly);
+        data.terminated [E]: episodes that ended by termination (None treats every end as a timeout: no terminal
+        transitions, which biases IQL's values on tasks with early termination). User u's keys are
+        fold_in(fold_in(key, id_u), 0) (PT) and fold_in(fold_in(key, id_u), 1) (IQL), id_u its stable id
+        (user_ids, default the row): a user's result depends neither on the other users nor on how many there are.
+        """
         import time
 
         import numpy as np
