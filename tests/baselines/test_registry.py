@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ple_jax.baselines import METHOD_NAMES, METHODS, adapt, get_method
+from ple_jax.baselines import METHOD_NAMES, METHODS, Method, adapt, get_method
 from ple_jax.baselines.registry import as_pairs
 from ple_jax.errors import PleInputError
 from ple_jax.models.planner import count_params
@@ -19,7 +19,11 @@ def test_registry_adapts_every_method_with_a_user_axis(adapted, toy, name):
     if isinstance(entry, Exception):
         pytest.fail(f"{name} could not be built: {entry}")
     method, state = entry
-    assert method.name == name
+    assert method.name == name and isinstance(method, Method)
+    # updates per user, from the method's own config (tests/baselines/conftest.py), and its timing from the chunk times
+    assert method.n_updates == {"ple": 20, "diffuser": 0, "guided": 40, "dpo": 200, "lora": 200, "pt_iql": 20}[name]
+    timed = {"total_s", "first_chunk_s", "steady_s_per_step"} if name not in ("diffuser", "pt_iql") else set()
+    assert set(method.timing(state)) == timed
     leaves = jax.tree_util.tree_leaves(state)
     assert leaves and all(x.shape[0] == 2 for x in leaves), {x.shape for x in leaves}
     acting = jax.tree_util.tree_leaves(method.eval_state(state))
@@ -79,6 +83,6 @@ def test_every_agent_traces_through_the_vectorised_rollout(adapted, toy):
         if isinstance(adapted[name], Exception):
             continue
         method, state = adapted[name]
-        agent = method.agent(pre, state)
+        agent = method.agent(pre, state, 1)  # one signature for every method (a policy has nothing to replan)
         out = jax.eval_shape(evaluate, agent, method.eval_state(state), keys, reset)
         assert out.actions.shape == (2, 3, 2, 2) and out.returns.shape == (2, 3), (name, out.actions.shape)

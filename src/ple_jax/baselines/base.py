@@ -3,10 +3,13 @@ evaluation are written once (the contract, stated here).
 
     class Method(Protocol):
         name: str
+        n_updates: int               # updates per user that adapt runs (0: nothing is adapted)
         adapt(pre, data, pairs, key, user_ids=None) -> state  # pytree, every leaf with a leading user axis [U, ...]
-        agent(pre, state)            -> evaluate Agent for the U users of `state`
+        agent(pre, state, replan_every=1) -> evaluate Agent for the U users of `state` (a planner replans every
+                                        replan_every steps; a policy acts at every step and has nothing to replan)
         eval_state(state)            -> what run_evaluation vmaps over (the state without its metrics)
         cost(state)                  -> {"trainable_params_per_user": int, "bytes_per_user": int, ...}
+        timing(state)                -> timing_summary of the state's chunk times ({} where they are not chunks of updates)
 
 pre: pretrain.Pretrained · data: BaselineData (the labelled dataset, normalised for the diffusion
 methods and in env units for PT+IQL; `make_data(pre, episodes)`) · pairs: WinnerLoser [U, N] · user_ids [U] int:
@@ -62,13 +65,18 @@ def make_data(pre: Any, episodes: Episodes, terminated=None) -> BaselineData:
 class Method(Protocol):
     name: str
 
+    @property
+    def n_updates(self) -> int: ...
+
     def adapt(self, pre: Any, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> Any: ...
 
-    def agent(self, pre: Any, state: Any) -> Any: ...
+    def agent(self, pre: Any, state: Any, replan_every: int = 1) -> Any: ...
 
     def eval_state(self, state: Any) -> Any: ...
 
     def cost(self, state: Any) -> dict[str, int]: ...
+
+    def timing(self, state: Any) -> dict[str, float]: ...
 
 
 def num_users(state: Any) -> int:

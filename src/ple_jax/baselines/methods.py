@@ -24,7 +24,7 @@ from flax import struct
 
 from ple_jax.adapt.inversion import AdaptData, anchors_for, check_anchors, make_adapt
 from ple_jax.baselines import lora as lora_lib
-from ple_jax.baselines.base import BaselineData, Program, cost_report, strip_metrics
+from ple_jax.baselines.base import BaselineData, Program, cost_report, strip_metrics, timing_summary
 from ple_jax.baselines.dpo import DPOConfig, full_init, full_transform, make_dpo_trainer
 from ple_jax.baselines.reward_model import GuidanceConfig, RewardConfig, RewardModel, StepReward, make_reward_trainer, reward_guided_eps
 from ple_jax.config import AdaptConfig, SampleConfig
@@ -95,14 +95,23 @@ class LoRAState:
 
 
 class _DiffusionMethod(abc.ABC):
-    """agent / eval_state from `eps_builder`; subclasses define adapt, cost, eps_builder."""
+    """agent / eval_state / timing from `eps_builder` and `n_updates`; subclasses define adapt, cost, eps_builder, n_updates."""
 
     sample: SampleConfig
     name: str
 
+    @property
+    @abc.abstractmethod
+    def n_updates(self) -> int:
+        """Updates per user that adapt runs."""
+
     @abc.abstractmethod
     def eps_builder(self, pre) -> Callable[[Params, Any], EpsFn]:
         """(shared planner params, ONE user's state) -> ε function (evaluate.agents.EpsBuilder)."""
+
+    def timing(self, state) -> dict[str, float]:
+        """Wall seconds of the adaptation from its chunk times: total, first chunk (incl. compile), steady s/update."""
+        return timing_summary(state.metrics, self.n_updates)
 
     def user_eps(self, pre, state_u) -> EpsFn:
         """ε of one user (leading axis removed) with the pretrained params."""
@@ -131,6 +140,10 @@ class PLEMethod(_DiffusionMethod):
     sample: SampleConfig = SampleConfig()
     progress: bool = True
     name: str = "ple"
+
+    @property
+    def n_updates(self) -> int:
+        return self.adapt_cfg.n_steps
 
     def program(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> Program:
         adapter = make_adapt(self.adapt_cfg, pre.trainer.planner, pre.trainer.schedule)
@@ -168,6 +181,11 @@ class DiffuserMethod(_DiffusionMethod):
 
     sample: SampleConfig = SampleConfig()
     name: str = "diffuser"
+    n_updates = 0
+
+    def timing(self, state) -> dict[str, float]:
+        """{}: nothing is adapted."""
+        return {}
 
     def adapt(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> DiffuserState:
         ids = _ids(pairs, user_ids)
@@ -193,6 +211,10 @@ class GuidedMethod(_DiffusionMethod):
     sample: SampleConfig = SampleConfig()
     progress: bool = True
     name: str = "guided"
+
+    @property
+    def n_updates(self) -> int:
+        return self.reward.n_steps
 
     def model(self) -> RewardModel:
         return RewardModel(StepReward(tuple(self.reward.hidden)))
@@ -243,6 +265,10 @@ class DPOMethod(_DiffusionMethod):
     progress: bool = True
     name: str = "dpo"
 
+    @property
+    def n_updates(self) -> int:
+        return self.dpo.n_steps
+
     def program(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> Program:
         return _dpo_program(pre, data, pairs, key, self.dpo, full_transform, full_init, "adapt[dpo]", user_ids)
 
@@ -268,6 +294,10 @@ class LoRAMethod(_DiffusionMethod):
     sample: SampleConfig = SampleConfig()
     progress: bool = True
     name: str = "lora"
+
+    @property
+    def n_updates(self) -> int:
+        return self.dpo.n_steps
 
     def program(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> Program:
         rank = self.rank
@@ -321,6 +351,15 @@ class PTIQLMethod:
     deterministic: bool = True
     progress: bool = True
     name: str = "pt_iql"
+
+    @property
+    def n_updates(self) -> int:
+        """IQL's updates (PT's, pt.n_steps, come before them)."""
+        return self.iql_steps
+
+    def timing(self, state: PTIQLState) -> dict[str, float]:
+        """{}: time/chunk_s holds the PT, relabelling and IQL phases, not chunks of updates."""
+        return {}
 
     def configs(self, pre, data: BaselineData):
         from ple_jax.baselines.iql import IQLConfig
@@ -384,8 +423,9 @@ class PTIQLMethod:
         """What acting needs: the IQL state (leaves [U, ...])."""
         return state.iql
 
-    def agent(self, pre=None, state=None):
-        """evaluate.policy_agent over the users' IQL actors (state = eval_state(...) rows)."""
+    def agent(self, pre=None, state=None, replan_every: int = 1):
+        """evaluate.policy_agent over the users' IQL actors (state = eval_state(...) rows); the policy acts at every
+        step, so replan_every (the planners' argument) has nothing to change."""
         from ple_jax.baselines.iql import iql_actions
         from ple_jax.evaluate.agents import policy_agent
 

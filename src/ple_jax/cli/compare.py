@@ -124,7 +124,7 @@ def run_compare(c: Compare) -> dict:
     import jax
     import numpy as np
 
-    from ple_jax.baselines.base import make_data, timing_summary
+    from ple_jax.baselines.base import make_data
     from ple_jax.baselines.registry import METHODS
     from ple_jax.checkpoint import write_json_atomic
     from ple_jax.data.episodes import dataset_identity
@@ -170,14 +170,13 @@ def run_compare(c: Compare) -> dict:
         state = method.adapt(pre, data, pairs, jax.random.fold_in(key, METHOD_NAMES.index(name)), user_ids=ids)
         jax.block_until_ready(jax.tree_util.tree_leaves(method.eval_state(state)))
         adapt_s = time.perf_counter() - t0
-        agent = method.agent(pre, state) if name == "pt_iql" else method.agent(pre, state, c.replan_every)
+        agent = method.agent(pre, state, c.replan_every)
         run = run_evaluation(env, agent, method.eval_state(state), eval_cfg, criteria=criteria, user_ids=ids)
         doc = results_from_run(run, names, task, name, reference, eval_cfg, config={"checkpoint": str(c.checkpoint), "labels": label_source,
                                "method": jsonable(configs[name])}, n_query=c.n_query or None)
         write_results(out / "results" / f"{name}.json", doc)
         if name == "ple":
             write_adapted_ple(out / "adapted-ple.json", state, names, c, pre.step, adapt_seed, {"path": str(c.dataset), **dataset_identity(episodes)})
-        n_updates = c.iql_steps if name == "pt_iql" else (0 if name == "diffuser" else c.n_adapt)
         chunk_s = np.asarray(state.metrics["time/chunk_s"])[0]
         row = {
             "method": name,
@@ -187,11 +186,11 @@ def run_compare(c: Compare) -> dict:
             "return_se": doc["summary"]["return_se"],
             "nan_actions": doc["summary"]["nan_actions_total"],
             "users": len(names),
-            "adapt_updates": n_updates,
+            "adapt_updates": method.n_updates,
             "adapt_wall_s": adapt_s,
             "adapt_wall_s_per_user": adapt_s / len(names),
             "adapt_chunk_s": chunk_s.tolist(),
-            **({} if name in ("diffuser", "pt_iql") else {"adapt_" + k: v for k, v in timing_summary(state.metrics, n_updates).items()}),
+            **{"adapt_" + k: v for k, v in method.timing(state).items()},
             **method.cost(state),
             "eval_wall_s": run.wall_s,
             "eval_compile_s": run.compile_s,
