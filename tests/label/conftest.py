@@ -68,15 +68,22 @@ def backend(toy_files):
 
 @pytest.fixture
 def make_server(backend, tmp_path):
-    """make_server(db_name) -> (LabelServer started on a free loopback port, LabelStore); stopped after the test."""
+    """make_server(db_name, auth="tokens", instructions=None) -> (LabelServer started on a free loopback port,
+    LabelStore); stopped after the test. With tokens, `server.token` is the experimenter token and
+    `server.experimenter` an HttpClient carrying it; with auth "none" both are token-less."""
+    from ple_jax.label.access import Access, new_token
     from ple_jax.label.server import LabelServer, create_app
+    from ple_jax.label.simulate import HttpClient
     from ple_jax.label.store import LabelStore
 
     started = []
 
-    def make(name: str = "labels.sqlite"):
+    def make(name: str = "labels.sqlite", auth: str = "tokens", instructions: str | None = None, store_backend=None):
         store = LabelStore(tmp_path / name)
-        server = LabelServer(create_app(store, backend)).start()
+        token = new_token() if auth == "tokens" else None
+        server = LabelServer(create_app(store, store_backend or backend, Access(auth, token), instructions)).start()
+        server.token = token
+        server.experimenter = HttpClient(server.url, token=token)
         started.append((server, store))
         return server, store
 

@@ -13,11 +13,13 @@ import numpy as np
 from ple_jax.label.simulate import HttpClient, SimulationConfig, run_people
 
 
-def label_some(c: HttpClient, name: str, choices: list[str]) -> None:
-    c.ok("POST", "/api/users", {"name": name})
+def label_some(server, name: str, choices: list[str]) -> HttpClient:
+    """The experimenter makes `name`'s link; with it they label -> their client."""
+    c, _ = server.experimenter.participant(name)
     for choice in choices:
         p = c.ok("GET", f"/api/users/{name}/next")
         c.ok("POST", f"/api/users/{name}/labels", {"pair_id": p["pair_id"], "choice": choice})
+    return c
 
 
 def test_adapt_equals_the_library_and_shows_plans_from_dataset_states(make_server, backend):
@@ -26,8 +28,7 @@ def test_adapt_equals_the_library_and_shows_plans_from_dataset_states(make_serve
     from ple_jax.label.backend import pad_pairs
 
     server, store = make_server()
-    c = HttpClient(server.url)
-    label_some(c, "dana", ["left", "right", "tie", "left", "right"])
+    c = label_some(server, "dana", ["left", "right", "tie", "left", "right"])
     doc = c.ok("POST", "/api/users/dana/adapt")
     uid = store.user_id("dana")
     p = store.labelled_pairs(uid)
@@ -57,8 +58,7 @@ def test_adapt_equals_the_library_and_shows_plans_from_dataset_states(make_serve
 
 def test_survey_is_blind_same_start_and_counted(make_server, backend):
     server, store = make_server()
-    c = HttpClient(server.url)
-    label_some(c, "eve", ["left", "left", "right"])
+    c = label_some(server, "eve", ["left", "left", "right"])
     c.ok("POST", "/api/users/eve/adapt")
     chosen = []
     for i in range(3):
@@ -75,13 +75,15 @@ def test_survey_is_blind_same_start_and_counted(make_server, backend):
         chosen.append(vote["chosen"])
         status, doc = c.post(f"/api/users/eve/survey/{item['item_id']}", {"option": 0})
         assert status == 409 and "already has a vote" in doc["error"]
-    res = c.ok("GET", "/api/survey/results")
+    res = server.experimenter.ok("GET", "/api/survey/results")
     assert res["users"]["eve"]["items"] == 3
     assert res["users"]["eve"]["votes"] == {m: chosen.count(m) for m in res["methods"]}
-    png = urllib.request.urlopen(server.url + "/api/survey/plot.png").read()
+    req = urllib.request.Request(server.url + "/api/survey/plot.png", headers={"Authorization": f"Bearer {server.token}"})
+    png = urllib.request.urlopen(req).read()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 2000
-    page = urllib.request.urlopen(server.url + "/results").read().decode()
-    assert "<td>eve</td><td>3</td>" in page and "/api/survey/plot.png" in page
+    page = urllib.request.urlopen(server.url + "/results").read().decode()  # the experimenter page: fetches results with its token
+    assert "/static/experimenter.js" in page and "eve" not in page
+    assert c.get("/api/survey/results")[0] == 403  # eve's own link does not show everyone's votes
 
 
 def test_simulated_people_end_to_end_through_http(make_server, backend):
@@ -93,7 +95,7 @@ def test_simulated_people_end_to_end_through_http(make_server, backend):
     p = panel("pointmass")
     scaled = standardiser(p.features, backend.obs, backend.lengths, backend.horizon)
     people = [p.person("eastbound"), p.person("westbound")]
-    out = run_people(HttpClient(server.url), people, scaled, SimulationConfig(temperature=0.0, n_labels=6, survey_items=2))
+    out = run_people(server.experimenter, people, scaled, SimulationConfig(temperature=0.0, n_labels=6, survey_items=2))
     assert out["num_people"] == 2 and 0 <= out["ple_ahead"] <= 2
     for r in out["people"]:
         assert r["labels"] == 6 and r["label_agreement"] == 1.0
@@ -132,8 +134,7 @@ def test_survey_with_a_baseline_method_uses_its_model_and_the_persons_labels(mak
             return lambda params, st: null_eps(pre.trainer.planner, params, pre.trainer.model_cfg.d_e)
 
     server, store = make_server()
-    c = HttpClient(server.url)
-    label_some(c, "finn", ["right", "left", "left"])
+    c = label_some(server, "finn", ["right", "left", "left"])
     c.ok("POST", "/api/users/finn/adapt")
     saved = backend.cfg
     backend.cfg = dataclasses.replace(saved, methods=("ple", "diffuser", "guided"))

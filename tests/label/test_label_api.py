@@ -23,59 +23,64 @@ def integrity(store) -> str:
 def test_bad_requests_get_clear_4xx_and_leave_the_database_intact(make_server, backend):
     APP_PAIRS = backend.cfg.pairs
     server, store = make_server()
-    c = HttpClient(server.url)
-    alice = c.ok("POST", "/api/users", {"name": "alice"})
-    carol = c.ok("POST", "/api/users", {"name": "carol"})
+    exp = server.experimenter
+    alice_c, alice = exp.participant("alice")
+    carol_c, carol = exp.participant("carol")
     assert alice["total"] == carol["total"] == APP_PAIRS and alice["created"]
-    first = c.ok("GET", "/api/users/alice/next")
-    c.ok("POST", "/api/users/alice/labels", {"pair_id": first["pair_id"], "choice": "right"})
-    carols = c.ok("GET", "/api/users/carol/next")["pair_id"]
-    alices_next = c.ok("GET", "/api/users/alice/next")["pair_id"]
+    first = alice_c.ok("GET", "/api/users/alice/next")
+    alice_c.ok("POST", "/api/users/alice/labels", {"pair_id": first["pair_id"], "choice": "right"})
+    carols = carol_c.ok("GET", "/api/users/carol/next")["pair_id"]
+    alices_next = alice_c.ok("GET", "/api/users/alice/next")["pair_id"]
     before = store.counts()
-    assert before["choices"] == 1 and before["users"] == 2 and before["pairs"] == 2 * APP_PAIRS
+    assert before["choices"] == 1 and before["users"] == 2 and before["pairs"] == 2 * APP_PAIRS and before["tokens"] == 2
 
     L = "/api/users/alice/labels"
+    a, e = alice_c, exp
     cases = [
-        # (method, path, json body or raw bytes, status, words the error must contain)
-        ("POST", "/api/users/bob/labels", {"pair_id": alices_next, "choice": "left"}, 404, "unknown user 'bob'"),
-        ("GET", "/api/users/bob/next", None, 404, "unknown user"),
-        ("POST", "/api/users/bob/criterion", {"text": "x"}, 404, "unknown user"),
-        ("POST", "/api/users/bob/adapt", {}, 404, "unknown user"),
-        ("POST", L, {"pair_id": alices_next, "choice": "up"}, 400, "choice must be one of ['left', 'right', 'tie']"),
-        ("POST", L, {"pair_id": alices_next, "choice": 1}, 400, "field 'choice' must be str"),
-        ("POST", L, {"pair_id": alices_next, "choice": None}, 400, "field 'choice' must be str"),
-        ("POST", L, {"pair_id": alices_next}, 400, "missing fields ['choice']"),
-        ("POST", L, {"pair_id": str(alices_next), "choice": "left"}, 400, "field 'pair_id' must be int"),
-        ("POST", L, {"pair_id": True, "choice": "left"}, 400, "field 'pair_id' must be int"),
-        ("POST", L, {"pair_id": 1.5, "choice": "left"}, 400, "field 'pair_id' must be int"),
-        ("POST", L, {"pair_id": alices_next, "choice": "left", "extra": 1}, 400, "unknown fields ['extra']"),
-        ("POST", L, {"pair_id": first["pair_id"], "choice": "left"}, 409, "already labelled"),  # replayed pair
-        ("POST", L, {"pair_id": carols, "choice": "left"}, 404, "not one of this user's pairs"),
-        ("POST", L, {"pair_id": 10**9, "choice": "left"}, 404, "not one of this user's pairs"),
-        ("POST", L, {"pair_id": -1, "choice": "left"}, 404, "not one of this user's pairs"),
-        ("POST", L, b"{not json", 400, "not valid JSON"),
-        ("POST", L, b"[1, 2]", 400, "must be a JSON object"),
-        ("POST", L, b"\xff\xfe\x00", 400, "not valid JSON"),
-        ("POST", L, b'"left"', 400, "must be a JSON object"),
-        ("POST", L, json.dumps({"pair_id": alices_next, "choice": "x" * 100_000}).encode(), 413, "over 65536 bytes"),
-        ("POST", "/api/users/alice/criterion", {"text": "a" * 4001}, 400, "at most 4000 characters"),
-        ("POST", "/api/users/alice/criterion", {"text": 5}, 400, "field 'text' must be str"),
-        ("POST", "/api/users/alice/criterion", b"x" * 70_000, 413, "over 65536 bytes"),
-        ("POST", "/api/users", {"name": "../etc/passwd"}, 400, "name '../etc/passwd'"),
-        ("POST", "/api/users", {"name": ""}, 400, "1–64 letters"),
-        ("POST", "/api/users", {"name": "z" * 65}, 400, "1–64 letters"),
-        ("POST", "/api/users", {"name": "robert'); DROP TABLE users;--"}, 400, "1–64 letters"),
-        ("POST", "/api/users", {}, 400, "missing fields ['name']"),
-        ("POST", "/api/users/carol/adapt", {}, 409, "label some pairs before adapting"),
-        ("POST", "/api/users/alice/survey", {}, 409, "adapt first"),
-        ("POST", "/api/users/alice/survey/1", {"option": 0}, 404, "survey item 1 is not one of this user's"),
-        ("POST", "/api/users/alice/adapt", {"now": True}, 400, "unknown fields ['now']"),
-        ("GET", "/api/nothing", None, 404, "not found"),
-        ("PUT", L, {"pair_id": alices_next, "choice": "left"}, 405, "method is not allowed"),
+        # (client, method, path, json body or raw bytes, status, words the error must contain)
+        (e, "POST", "/api/users/bob/adapt", {}, 404, "unknown user 'bob'"),
+        (e, "GET", "/api/users/bob", None, 404, "unknown user"),
+        (a, "POST", "/api/users/bob/labels", {"pair_id": alices_next, "choice": "left"}, 403, "this link is 'alice''s"),
+        (a, "GET", "/api/users/bob/next", None, 403, "cannot act for 'bob'"),
+        (a, "POST", "/api/users/carol/criterion", {"text": "x"}, 403, "cannot act for 'carol'"),
+        (a, "POST", L, {"pair_id": alices_next, "choice": "up"}, 400, "choice must be one of ['left', 'right', 'tie']"),
+        (a, "POST", L, {"pair_id": alices_next, "choice": 1}, 400, "field 'choice' must be str"),
+        (a, "POST", L, {"pair_id": alices_next, "choice": None}, 400, "field 'choice' must be str"),
+        (a, "POST", L, {"pair_id": alices_next}, 400, "missing fields ['choice']"),
+        (a, "POST", L, {"pair_id": str(alices_next), "choice": "left"}, 400, "field 'pair_id' must be int"),
+        (a, "POST", L, {"pair_id": True, "choice": "left"}, 400, "field 'pair_id' must be int"),
+        (a, "POST", L, {"pair_id": 1.5, "choice": "left"}, 400, "field 'pair_id' must be int"),
+        (a, "POST", L, {"pair_id": alices_next, "choice": "left", "extra": 1}, 400, "unknown fields ['extra']"),
+        (a, "POST", L, {"pair_id": first["pair_id"], "choice": "left"}, 409, "already labelled"),  # replayed pair
+        (a, "POST", L, {"pair_id": carols, "choice": "left"}, 404, "not one of this user's pairs"),
+        (a, "POST", L, {"pair_id": 10**9, "choice": "left"}, 404, "not one of this user's pairs"),
+        (a, "POST", L, {"pair_id": -1, "choice": "left"}, 404, "not one of this user's pairs"),
+        (a, "POST", L, b"{not json", 400, "not valid JSON"),
+        (a, "POST", L, b"[1, 2]", 400, "must be a JSON object"),
+        (a, "POST", L, b"\xff\xfe\x00", 400, "not valid JSON"),
+        (a, "POST", L, b'"left"', 400, "must be a JSON object"),
+        (a, "POST", L, json.dumps({"pair_id": alices_next, "choice": "x" * 100_000}).encode(), 413, "over 65536 bytes"),
+        (a, "POST", "/api/users/alice/criterion", {"text": "a" * 4001}, 400, "at most 4000 characters"),
+        (a, "POST", "/api/users/alice/criterion", {"text": 5}, 400, "field 'text' must be str"),
+        (a, "POST", "/api/users/alice/criterion", b"x" * 70_000, 413, "over 65536 bytes"),
+        (e, "POST", "/api/users", {"name": "../etc/passwd"}, 400, "name '../etc/passwd'"),
+        (e, "POST", "/api/users", {"name": ""}, 400, "1–64 letters"),
+        (e, "POST", "/api/users", {"name": "z" * 65}, 400, "1–64 letters"),
+        (e, "POST", "/api/users", {"name": "robert'); DROP TABLE users;--"}, 400, "1–64 letters"),
+        (e, "POST", "/api/users", {}, 400, "missing fields ['name']"),
+        (e, "POST", "/api/users", {"name": "alice"}, 409, "already has a link"),
+        (a, "POST", "/api/users", {"name": "mallory"}, 403, "needs the experimenter token"),
+        (e, "POST", L, {"pair_id": alices_next, "choice": "left"}, 403, "only their own link"),
+        (carol_c, "POST", "/api/users/carol/adapt", {}, 409, "label some pairs before adapting"),
+        (a, "POST", "/api/users/alice/survey", {}, 409, "adapt first"),
+        (a, "POST", "/api/users/alice/survey/1", {"option": 0}, 404, "survey item 1 is not one of this user's"),
+        (a, "POST", "/api/users/alice/adapt", {"now": True}, 400, "unknown fields ['now']"),
+        (a, "GET", "/api/nothing", None, 404, "not found"),
+        (a, "PUT", L, {"pair_id": alices_next, "choice": "left"}, 405, "method is not allowed"),
     ]
-    for method, path, body, status, words in cases:
+    for client, method, path, body, status, words in cases:
         raw = body if isinstance(body, bytes) else None
-        got, doc = c.request(method, path, None if raw is not None else body, raw=raw)
+        got, doc = client.request(method, path, None if raw is not None else body, raw=raw)
         assert got == status, (method, path, body if raw is None else raw[:40], got, doc)
         assert words.lower() in doc["error"].lower(), (path, doc)
     print(f"\n{len(cases)} bad requests, each a 4xx with its reason; database row counts unchanged: {before}")
@@ -88,8 +93,7 @@ def test_fuzzed_label_bodies_never_store_a_wrong_label(make_server):
     """Arbitrary JSON bodies: a label is stored exactly when the body names an unlabelled pair of the
     person with a valid choice; everything else is a 4xx (never a 5xx) and changes nothing."""
     server, store = make_server()
-    c = HttpClient(server.url)
-    c.ok("POST", "/api/users", {"name": "fuzz"})
+    c, _ = server.experimenter.participant("fuzz")
     uid = store.user_id("fuzz")
     own = {r["id"] for r in store.read("SELECT id FROM pairs WHERE user_id = ?", (uid,))}
     labelled: dict[int, str] = {}
@@ -127,10 +131,9 @@ def test_labels_export_to_the_library_format(make_server, backend, tmp_path):
     from ple_jax.data.labels import load_labels, validate_labels
 
     server, store = make_server()
-    c = HttpClient(server.url)
     made = {}
     for name, pattern in (("ann", ["left", "right", "tie"]), ("ben", ["right", "right"])):
-        c.ok("POST", "/api/users", {"name": name})
+        c, _ = server.experimenter.participant(name)
         made[name] = []
         for choice in pattern:
             p = c.ok("GET", f"/api/users/{name}/next")
@@ -139,7 +142,8 @@ def test_labels_export_to_the_library_format(make_server, backend, tmp_path):
             made[name].append((row["episode_1"], row["start_1"], row["episode_2"], row["start_2"], {"left": 1.0, "right": 0.0, "tie": 0.5}[choice]))
             # what the page showed on the left is segment 1's observations
             np.testing.assert_allclose(p["left"]["observations"], backend.obs[row["episode_1"], row["start_1"]:row["start_1"] + backend.horizon], atol=1e-5)
-    http_doc = json.loads(__import__("urllib.request").request.urlopen(server.url + "/api/export").read())
+    status, http_doc = server.experimenter.get("/api/export")
+    assert status == 200
     assert main(["label-export", "--db", str(store.path), "--out", str(tmp_path / "labels.json")]) == 0
     users, horizon = load_labels(tmp_path / "labels.json")
     assert horizon == backend.horizon == http_doc["horizon"]
@@ -158,9 +162,10 @@ def test_concurrent_labellers_lose_no_label(make_server, backend):
     results: dict[str, list[int]] = {}
     lock = threading.Lock()
 
+    links = {name: server.experimenter.participant(name)[0].token for name in [f"p{i}" for i in range(8)] + ["shared"]}
+
     def person(name):
-        c = HttpClient(server.url)
-        c.ok("POST", "/api/users", {"name": name})
+        c = HttpClient(server.url, token=links[name])  # the 3 "shared" threads hold one link, like 3 tabs
         acked = []
         while True:
             p = c.ok("GET", f"/api/users/{name}/next")
@@ -173,7 +178,6 @@ def test_concurrent_labellers_lose_no_label(make_server, backend):
         with lock:
             results.setdefault(name, []).extend(acked)
 
-    HttpClient(server.url).ok("POST", "/api/users", {"name": "shared"})
     threads = [threading.Thread(target=person, args=(f"p{i}",)) for i in range(8)]
     threads += [threading.Thread(target=person, args=("shared",)) for _ in range(3)]
     for t in threads:

@@ -3,10 +3,12 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
@@ -27,8 +29,9 @@ def test_label_serves_on_loopback_and_stops_on_ctrl_c(toy_files, backend, tmp_pa
     # every child); SIGUSR1 makes the server print every thread's stack, so a shutdown that hangs says where.
     boot = ("import faulthandler, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
             "faulthandler.register(signal.SIGUSR1); from ple_jax.cli import main; sys.exit(main())")
-    cmd = [sys.executable, "-c", boot, "label",
-           "--dataset", str(dataset), "--checkpoint", str(run), "--db", str(db), "--port", "0", "--pairs", str(backend.cfg.pairs), "--no-warmup"]
+    links = tmp_path / "links.tsv"
+    cmd = [sys.executable, "-c", boot, "label", "--dataset", str(dataset), "--checkpoint", str(run), "--db", str(db), "--port", "0",
+           "--pairs", str(backend.cfg.pairs), "--no-warmup", "--participants", "alice", "bob", "--links", str(links)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     lines = []
     try:
@@ -42,8 +45,24 @@ def test_label_serves_on_loopback_and_stops_on_ctrl_c(toy_files, backend, tmp_pa
             m = re.search(r"open (http://127\.0\.0\.1:\d+)/", line)
             url = m.group(1) if m else None
         assert url, "".join(lines)
+        out = "".join(lines)
         info = json.loads(urllib.request.urlopen(url + "/api/info", timeout=30).read())
         assert info["task"] == "pointmass" and info["pairs"] == backend.cfg.pairs and info["horizon"] == 8
+        assert info["auth"] == "tokens" and "users" not in info  # no one's name without the experimenter token
+
+        def get(path, token):
+            req = urllib.request.Request(url + path, headers={"Authorization": f"Bearer {token}"})
+            return json.loads(urllib.request.urlopen(req, timeout=30).read())
+
+        # the links printed for --participants sign in as that person, the experimenter link as the experimenter
+        printed = dict(re.findall(r"participant (\w+): http://127\.0\.0\.1:\d+/#token=([\w-]+)", out))
+        assert set(printed) == {"alice", "bob"} and printed["alice"] != printed["bob"], out
+        assert get("/api/me", printed["alice"])["user"] == "alice" and get("/api/me", printed["bob"])["user"] == "bob"
+        assert {l.split("\t")[0]: l.split("#token=")[1] for l in links.read_text().splitlines()} == printed
+        assert links.stat().st_mode & 0o077 == 0  # readable by the experimenter only
+        experimenter = re.search(r"experimenter page .*: (http://\S+)/experimenter#token=([\w-]+)", out).group(2)
+        assert get("/api/me", experimenter)["role"] == "experimenter"
+        assert get("/api/info", experimenter)["users"] == ["alice", "bob"]
         page = urllib.request.urlopen(url + "/", timeout=30).read().decode()
         assert 'id="choose-left"' in page and "/static/app.js" in page
         assert b"class Animation" in urllib.request.urlopen(url + "/static/app.js", timeout=30).read()
@@ -58,6 +77,8 @@ def test_label_serves_on_loopback_and_stops_on_ctrl_c(toy_files, backend, tmp_pa
             out = "still running 120 s after Ctrl-C; its threads:\n" + proc.communicate()[0]
     assert proc.returncode == 0, "".join(lines) + out
     assert db.is_file()
+    stored = {r[0] for r in sqlite3.connect(db).execute("SELECT hash FROM tokens")}
+    assert stored == {hashlib.sha256(t.encode()).hexdigest() for t in printed.values()}  # hashes only
 
 
 def test_bad_arguments_are_one_error_line(toy_files, tmp_path, capsys):
@@ -68,6 +89,11 @@ def test_bad_arguments_are_one_error_line(toy_files, tmp_path, capsys):
         (["label", "--dataset", str(dataset), "--checkpoint", str(run), "--pairs", "0"], "pairs must be > 0"),
         (["label", "--dataset", str(dataset), "--checkpoint", str(run), "--port", "70000"], "--port must be in [0, 65535]"),
         (["label", "--dataset", str(dataset), "--checkpoint", str(run), "--task", "walker2d"], "not walker2d's"),
+        (["label", "--dataset", str(dataset), "--checkpoint", str(run), "--segment-length", "4"], "segment_length 4 is shorter than the planner's horizon 8"),
+        (["label", "--dataset", str(dataset), "--checkpoint", str(run), "--segment-length", "400"], "no episode is longer than the segment length 400"),
+        (["label", "--dataset", str(dataset), "--checkpoint", str(run), "--auth", "none", "--host", "0.0.0.0"], "--auth none lets anyone act as anyone"),
+        (["label", "--dataset", str(dataset), "--checkpoint", str(run), "--instructions", str(tmp_path / "none.txt")], "none.txt: instructions file not found"),
+        (["label", "--dataset", str(dataset), "--checkpoint", str(run), "--participants", "ok", "bad\nname"], "participant names ['bad\\nname']"),
         (["label-export", "--db", str(tmp_path / "none.sqlite"), "--out", str(tmp_path / "l.json")], "none.sqlite: labels database not found"),
         (["label-simulate", "--out", str(tmp_path / "s.json")], "pass --url of a running `ple-jax label`"),
     ]

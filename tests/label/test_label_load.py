@@ -21,12 +21,12 @@ def test_twenty_clients_for_ten_seconds_keep_every_label(make_server):
     errors: list[str] = []
 
     def client(i: int) -> None:
-        c = HttpClient(server.url, timeout=60)
+        exp = HttpClient(server.url, timeout=60, token=server.token)
         n = 0
         try:
             while time.monotonic() < stop:
                 name = f"c{i}-{n}"  # a new person whenever one has labelled all their pairs
-                c.ok("POST", "/api/users", {"name": name})
+                c, _ = exp.participant(name)
                 while time.monotonic() < stop:
                     p = c.ok("GET", f"/api/users/{name}/next")
                     if p["done"]:

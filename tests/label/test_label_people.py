@@ -20,7 +20,7 @@ from ple_jax.label.people import (
     walker_feet,
 )
 from ple_jax.label.render import BodyRenderer, infer_task
-from ple_jax.label.simulate import HttpClient, SimulationConfig, run_person
+from ple_jax.label.simulate import SimulationConfig, run_person
 
 
 def walker_states(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -117,7 +117,7 @@ def test_a_simulated_person_labels_through_http_by_their_utility(make_server, ba
     p = panel("pointmass")
     scaled = standardiser(p.features, backend.obs, backend.lengths, backend.horizon)
     person = p.person("eastbound")
-    report = run_person(HttpClient(server.url), person, scaled, SimulationConfig(temperature=0.0, adapt=False))
+    report = run_person(server.experimenter, person, scaled, SimulationConfig(temperature=0.0, adapt=False))
     uid = store.user_id("eastbound")
     assert store.criterion(uid) == "Head east."
     lab = store.labelled_pairs(uid)

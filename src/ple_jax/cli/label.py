@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
-import ipaddress
 import time
 from pathlib import Path
 from typing import Literal
 
 from ple_jax.config import AdaptConfig, SampleConfig
-from ple_jax.errors import require
+from ple_jax.errors import PleInputError, require
 from ple_jax.label.backend import AppConfig
 
 Task = Literal["auto", "pointmass", "hopper", "walker2d", "halfcheetah"]
+TOKEN_ENV = "PLE_JAX_LABEL_TOKEN"  # the experimenter token, when it is not made fresh at start
 
 
 @dataclasses.dataclass(frozen=True)
@@ -26,6 +26,21 @@ class Label:
     port: int = 8000
     pairs: int = 100
     """query pairs per person"""
+    segment_length: int | None = None
+    """steps each side of a pair shows (default: the planner's horizon; at least the horizon; PT used 100)"""
+    participants: tuple[str, ...] = ()
+    """create these participants and print a link (with their secret token) for each one who has none yet"""
+    reissue: bool = False
+    """new links for --participants who already have one (their old link stops working)"""
+    links: Path | None = None
+    """also write the new links to this file, one 'name<TAB>link' a line (readable by you only)"""
+    instructions: Path | None = None
+    """a text file of study instructions, shown to every participant before their first pair"""
+    auth: Literal["tokens", "none"] = "tokens"
+    """tokens: each participant's link acts for them only, the experimenter token (env PLE_JAX_LABEL_TOKEN, or
+    printed at start) for the rest; none: names only, anyone acts as anyone (one machine, loopback only)"""
+    allowed_hosts: tuple[str, ...] = ()
+    """other names of this machine that people's browsers use (with --host 0.0.0.0), e.g. lab-pc.local"""
     task: Task = "auto"
     """body to draw; auto: from the observation size (and file names for the 17-dimensional tasks)"""
     adapt: AdaptConfig = AppConfig.adapt
@@ -43,10 +58,15 @@ class Label:
 
 @dataclasses.dataclass(frozen=True)
 class LabelExport:
-    """Write every person's labels from a labels database as `ple_jax.labels/1` (for `ple-jax adapt`)."""
+    """Write every person's labels from a labels database as `ple_jax.labels/1` (for `ple-jax adapt`), or
+    with --study the whole study (pairs, labels, criteria, adaptations, survey) as `ple_jax.label_study/1`."""
 
     db: Path
     out: Path
+    study: bool = False
+    """the whole study in one file instead of the labels file"""
+    instructions: Path | None = None
+    """with --study: the instructions file the study showed, recorded in the file"""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +80,7 @@ class LabelSimulate:
     dataset: Path | None = None
     checkpoint: Path | None = None
     url: str | None = None
+    """a running `ple-jax label` (its experimenter token in env PLE_JAX_LABEL_TOKEN, unless it runs --auth none)"""
     db: Path | None = None
     """default: <out without suffix>.sqlite"""
     people: tuple[str, ...] = ()
@@ -78,31 +99,74 @@ class LabelSimulate:
 
 
 def _app_config(c) -> AppConfig:
-    return AppConfig(pairs=c.pairs, adapt=c.adapt, sample=c.sample, show=getattr(c, "show", 4), chain=c.chain,
-                     methods=tuple(c.methods), seed=c.seed).validate()
+    return AppConfig(pairs=c.pairs, segment_length=getattr(c, "segment_length", None), adapt=c.adapt, sample=c.sample,
+                     show=getattr(c, "show", 4), chain=c.chain, methods=tuple(c.methods), seed=c.seed).validate()
+
+
+def _read_instructions(path: Path | None) -> str | None:
+    if path is None:
+        return None
+    require(Path(path).is_file(), f"{path}: instructions file not found")
+    try:
+        text = Path(path).read_text(encoding="utf-8").strip()
+    except UnicodeDecodeError as e:
+        raise PleInputError(f"{path}: instructions must be UTF-8 text ({e})") from None
+    require(bool(text), f"{path}: instructions file is empty")
+    return text
+
+
+def _experimenter_token() -> str:
+    import os
+
+    from ple_jax.label.access import new_token
+
+    return os.environ.get(TOKEN_ENV) or new_token()
 
 
 def run_label(c: Label) -> None:
+    from ple_jax.label.access import Access, is_loopback
     from ple_jax.label.backend import LabelBackend
-    from ple_jax.label.server import LabelServer, create_app
+    from ple_jax.label.server import LabelServer, add_participants, check_names, create_app
     from ple_jax.label.store import LabelStore
 
     require(0 <= c.port < 65536, f"--port must be in [0, 65535], got {c.port}")
+    check_names(c.participants)
+    require(c.auth == "tokens" or is_loopback(c.host), f"--auth none lets anyone act as anyone: it serves loopback only, not --host {c.host}")
+    require(c.auth == "tokens" or not c.participants, "--participants needs --auth tokens (links carry their tokens)")
+    instructions = _read_instructions(c.instructions)
     backend = LabelBackend(c.dataset, c.checkpoint, _app_config(c), c.task)
     store = LabelStore(c.db)
-    app = create_app(store, backend)
+    token = _experimenter_token() if c.auth == "tokens" else None
+    app = create_app(store, backend, Access(c.auth, token, tuple(c.allowed_hosts)), instructions)
     server = LabelServer(app, c.host, c.port)
-    try:
-        loopback = ipaddress.ip_address(c.host).is_loopback
-    except ValueError:
-        loopback = c.host == "localhost"
-    if not loopback:
-        print(f"warning: listening on {c.host}, reachable from other machines; the app has no authentication")
+    base = server.url if c.host not in ("0.0.0.0", "::") else f"http://{__import__('socket').gethostname()}:{server.port}"
+    if not is_loopback(c.host):
+        print(f"warning: listening on {c.host}, reachable from other machines (plain HTTP: use it on a trusted network)")
+    links = add_participants(store, backend, c.participants, c.reissue)
+    new = {n: f"{base}/#token={t}" for n, t in links.items() if t is not None}
+    for n, t in links.items():
+        print(f"participant {n}: " + (new[n] if t is not None else "has a link already (pass --reissue for a new one; the old one stops working)"))
+    if c.links is not None and new:
+        import os
+
+        fd = os.open(c.links, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
+        with os.fdopen(fd, "a") as f:
+            f.writelines(f"{n}\t{link}\n" for n, link in new.items())
+        print(f"{len(new)} links appended to {c.links}")
     if c.warmup:
         print("compiling adaptation and sampling …", flush=True)
         print(f"ready after {backend.warmup():.1f} s", flush=True)
-    print(f"{backend.task}: {backend.lengths.shape[0]} episodes, segments of {backend.horizon} steps, {c.pairs} pairs per person; labels in {c.db}")
-    print(f"open {server.url}/   (Ctrl-C stops; export with: ple-jax label-export --db {c.db} --out labels.json)", flush=True)
+    print(f"{backend.task}: {backend.lengths.shape[0]} episodes, segments of {backend.segment_length} steps (planner horizon "
+          f"{backend.horizon}), {c.pairs} pairs per person; labels in {c.db}")
+    if token is not None:
+        import os
+
+        given = "from $" + TOKEN_ENV if os.environ.get(TOKEN_ENV) else "new at this start"
+        print(f"experimenter page (participants, links, results, exports; token {given}): {base}/experimenter#token={token}")
+        print("participants open the link made for them; add people on the experimenter page or with --participants", flush=True)
+    else:
+        print("--auth none: no tokens, anyone at this machine can act as anyone", flush=True)
+    print(f"open {server.url}/   (Ctrl-C stops; export with: ple-jax label-export --db {c.db} --out labels.json [--study])", flush=True)
     try:
         server.serve_forever()
     except KeyboardInterrupt:
@@ -115,6 +179,16 @@ def run_label_export(c: LabelExport) -> None:
     from ple_jax.label.store import LabelStore
 
     require(Path(c.db).is_file(), f"{c.db}: labels database not found")
+    require(c.study or c.instructions is None, "--instructions goes with --study")
+    if c.study:
+        from ple_jax.checkpoint import write_json_atomic
+
+        doc = LabelStore(c.db).study(_read_instructions(c.instructions))
+        write_json_atomic(c.out, doc)
+        people = doc["participants"].values()
+        print(f"study: {len(people)} people, {sum(p['choice'] is not None for u in people for p in u['pairs'])} labels, "
+              f"{sum(len(u['survey']) for u in people)} survey items -> {c.out}")
+        return
     counts = LabelStore(c.db).export_labels(c.out)
     print(f"{sum(counts.values())} labels of {len(counts)} people -> {c.out}")
 
@@ -146,15 +220,21 @@ def run_label_simulate(c: LabelSimulate) -> None:
         store = LabelStore(db)
         import logging
 
+        from ple_jax.label.access import Access, new_token
+
         logging.getLogger("werkzeug").setLevel(logging.WARNING)  # no access log line per simulated click
-        server = LabelServer(create_app(store, backend), "127.0.0.1", 0).start()
+        token = new_token()
+        server = LabelServer(create_app(store, backend, Access("tokens", token)), "127.0.0.1", 0).start()
         print(f"labelling app on {server.url} (compiling …)", flush=True)
         backend.warmup()
         url, task, horizon = server.url, backend.task, backend.horizon
         obs, lengths = backend.obs, backend.lengths
     else:
-        url = c.url
+        import os
+
+        url, token = c.url, os.environ.get(TOKEN_ENV)
         info = HttpClient(url).ok("GET", "/api/info")
+        require(info.get("auth", "none") == "none" or token, f"{url} runs with tokens: set {TOKEN_ENV} to its experimenter token")
         task, horizon = info["task"], info["horizon"]
         data, _ = load_d4rl(c.dataset, horizon=horizon)
         obs, lengths = np.asarray(data.episodes.observations), np.asarray(data.episodes.lengths)
@@ -163,7 +243,7 @@ def run_label_simulate(c: LabelSimulate) -> None:
     people = [p.person(n) for n in c.people] if c.people else list(p.people)
     scaled = standardiser(p.features, obs, lengths, horizon)
     try:
-        result = run_people(HttpClient(url), people, scaled, sim)
+        result = run_people(HttpClient(url, token=token), people, scaled, sim)
     finally:
         if server is not None:
             server.stop()

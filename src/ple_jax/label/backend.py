@@ -38,11 +38,14 @@ BASELINES = ("guided", "dpo", "lora")
 
 @dataclasses.dataclass(frozen=True)
 class AppConfig:
-    """pairs: query pairs per person · show: trajectories generated after "adapt" · chain: plans chained
-    end to start into each shown trajectory (chain·(H−1)+1 frames) · methods: the survey's blind options ·
-    max_text: longest criterion accepted (characters)."""
+    """pairs: query pairs per person · segment_length: steps each side of a pair shows (None: the planner's
+    horizon H; at least H: adaptation uses its ⌊L/H⌋ H-step windows, store.segment_windows; Preference
+    Transformer's people saw 100) · show: trajectories generated after "adapt" · chain: plans chained end to
+    start into each shown trajectory (chain·(H−1)+1 frames) · methods: the survey's blind options · max_text:
+    longest criterion accepted (characters)."""
 
     pairs: int = 100
+    segment_length: int | None = None
     adapt: AdaptConfig = AdaptConfig(n_steps=200, batch_size=16, chunk_size=50, lr=2e-2)
     sample: SampleConfig = SampleConfig(n_steps=10, u=0.02, v=1.0)
     show: int = 4
@@ -53,6 +56,7 @@ class AppConfig:
 
     def validate(self) -> "AppConfig":
         require(self.pairs > 0, f"pairs must be > 0, got {self.pairs}")
+        require(self.segment_length is None or self.segment_length > 0, f"segment_length must be > 0, got {self.segment_length}")
         require(self.show > 0 and self.chain > 0, f"show and chain must be > 0, got {self.show}, {self.chain}")
         known = tuple(METHODS) + BASELINES
         unknown = [m for m in self.methods if m not in known]
@@ -151,6 +155,12 @@ class LabelBackend:
         require(self.qpos is None or self.qpos.shape[-1] == self.renderer.nq,
                 f"{dataset}: infos/qpos has {None if self.qpos is None else self.qpos.shape[-1]} columns, {task} has nq={self.renderer.nq}")
         require(bool((self.lengths > self.horizon).any()), f"{dataset}: no episode is longer than the horizon {self.horizon}")
+        self.segment_length = int(self.cfg.segment_length or self.horizon)
+        require(self.segment_length >= self.horizon, f"segment_length {self.segment_length} is shorter than the planner's horizon "
+                f"{self.horizon}: adaptation needs the H-step windows of what the person saw")
+        require(bool((self.lengths > self.segment_length).any()), f"{dataset}: no episode is longer than the segment length {self.segment_length}")
+        self.windows = self.segment_length // self.horizon  # H-step windows per labelled pair
+        self.max_pairs = self.cfg.pairs * self.windows  # adaptation's fixed number of (padded) pairs
         self.fingerprint = fingerprint(self.obs, self.act, self.lengths)
         self.data = prepare_data(ep, mcfg, self.pre.normalizer)
         self.adapter = make_adapt(self.cfg.adapt, self.pre.trainer.planner, self.pre.trainer.schedule)
@@ -164,7 +174,7 @@ class LabelBackend:
         self._segment = functools.lru_cache(maxsize=4096)(self._segment_uncached)
         from ple_jax.data.teacher import sample_query_pairs
 
-        self._pairs = jax.jit(lambda key, lengths, first: sample_query_pairs(key, lengths, self.cfg.pairs, self.horizon, first))
+        self._pairs = jax.jit(lambda key, lengths, first: sample_query_pairs(key, lengths, self.cfg.pairs, self.segment_length, first))
         self.make_pairs("warmup", 0, 1)  # compiles the sampler (small) before the first person arrives
 
     # ----- pairs and their pictures -----
@@ -181,23 +191,24 @@ class LabelBackend:
         return tuple(np.concatenate(o) for o in out)
 
     def _segment_uncached(self, episode: int, start: int) -> dict:
-        sl = slice(start, start + self.horizon)
+        sl = slice(start, start + self.segment_length)
         obs = self.obs[episode, sl]
         qpos = self.qpos[episode, sl] if self.qpos is not None else self.renderer.qpos_from_observations(obs)
         return self.renderer.trajectory(qpos, obs, self.act[episode, sl])
 
     def segment(self, episode: int, start: int) -> dict:
-        """A dataset segment [H] as drawable JSON (cached)."""
+        """A dataset segment [segment_length] as drawable JSON (cached)."""
         return self._segment(int(episode), int(start))
 
     # ----- adaptation -----
 
     def adapt(self, user_id: int, labels: PreferenceLabels) -> tuple[np.ndarray, np.ndarray, float, float]:
-        """Preference inversion for one person -> (z_w [d_e], z_l [d_e], final loss, seconds). user_id keys the
-        person's random stream: the server passes data.labels.user_id(name), as `ple-jax adapt` does."""
+        """Preference inversion for one person -> (z_w [d_e], z_l [d_e], final loss, seconds). labels: over the
+        planner's horizon (store.segment_windows), at most max_pairs. user_id keys the person's random stream:
+        the server passes data.labels.user_id(name), as `ple-jax adapt` does."""
         from ple_jax.adapt import adapt_users
 
-        pairs = pad_pairs(labels, self.cfg.pairs)
+        pairs = pad_pairs(labels, self.max_pairs)
         require(bool(np.asarray(pairs.valid).any()), "label at least one pair left or right (not only can't tell) before adapting")
         t0 = time.time()
         with self._lock:
@@ -274,7 +285,7 @@ class LabelBackend:
             from ple_jax.baselines.base import BaselineData
 
             m = self.baseline_method(name)
-            pairs = pad_pairs(labels, self.cfg.pairs)
+            pairs = pad_pairs(labels, self.max_pairs)
             with self._lock:
                 state = m.adapt(self.pre, BaselineData(self.data, self.episodes), pairs, jax.random.PRNGKey(self.cfg.seed),
                                 user_ids=np.asarray([user_id], np.int32))

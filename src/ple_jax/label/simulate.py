@@ -27,15 +27,22 @@ class ApiError(RuntimeError):
 
 
 class HttpClient:
-    """JSON over HTTP (stdlib urllib): `get(path)`, `post(path, body)` -> (status, document)."""
+    """JSON over HTTP (stdlib urllib): `get(path)`, `post(path, body)` -> (status, document). token: sent as
+    `Authorization: Bearer <token>` (a participant's, or the experimenter's)."""
 
-    def __init__(self, base_url: str, timeout: float = 600.0):
+    def __init__(self, base_url: str, timeout: float = 600.0, token: str | None = None):
         self.base = base_url.rstrip("/")
         self.timeout = timeout
+        self.token = token
 
-    def request(self, method: str, path: str, body=None, raw: bytes | None = None) -> tuple[int, dict]:
+    def as_token(self, token: str | None) -> "HttpClient":
+        """The same server with another token."""
+        return HttpClient(self.base, self.timeout, token)
+
+    def request(self, method: str, path: str, body=None, raw: bytes | None = None, headers: dict | None = None) -> tuple[int, dict]:
         data = raw if raw is not None else (None if body is None else json.dumps(body).encode())
-        req = urllib.request.Request(self.base + path, data=data, method=method, headers={"Content-Type": "application/json"})
+        h = {"Content-Type": "application/json"} | ({"Authorization": f"Bearer {self.token}"} if self.token else {}) | dict(headers or {})
+        req = urllib.request.Request(self.base + path, data=data, method=method, headers={k: v for k, v in h.items() if v is not None})
         try:
             with urllib.request.urlopen(req, timeout=self.timeout) as r:
                 return r.status, json.loads(r.read() or b"{}")
@@ -45,6 +52,13 @@ class HttpClient:
                 return e.code, json.loads(text)
             except ValueError:
                 return e.code, {"error": text.decode("utf-8", "replace")}
+
+    def participant(self, name: str, reissue: bool = True) -> tuple["HttpClient", dict]:
+        """As the experimenter: create `name` (or find them) and make their link -> (a client acting with their
+        token, the answer). reissue: a person who has a link gets a new one (the old one stops working). With a
+        server run `--auth none` there are no tokens: the client is this one."""
+        doc = self.ok("POST", "/api/users", {"name": name, "reissue": reissue})
+        return self.as_token(doc.get("token", self.token)), doc
 
     def get(self, path: str) -> tuple[int, dict]:
         return self.request("GET", path)
@@ -75,11 +89,12 @@ class SimulationConfig:
 
 
 def run_person(client: HttpClient, person: SimulatedPerson, scaled, cfg: SimulationConfig, index: int = 0) -> dict:
-    """One simulated person through the API -> their report (labels, agreement, adaptation, survey)."""
+    """One simulated person through the API -> their report (labels, agreement, adaptation, survey). client:
+    with the experimenter token (or none, for a server run with --auth none); the person gets their own."""
     key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), index)
     k_label, k_vote = jax.random.split(key)
     t0 = time.time()
-    doc = client.ok("POST", "/api/users", {"name": person.name})
+    client, doc = client.participant(person.name)  # from here on the person acts with their own link
     name = doc["user"]
     client.ok("POST", f"/api/users/{name}/criterion", {"text": person.criterion})
     n_target = doc["total"] if cfg.n_labels is None else min(cfg.n_labels, doc["total"])

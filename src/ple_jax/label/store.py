@@ -3,13 +3,18 @@
 Tables (every row carries a unix-time `created_at`):
 
     meta         key, value                      dataset fingerprint, path, episodes, horizon (a DB serves one dataset)
+    meta         also schema, segment_length (steps each side of a pair shows; ≥ the planner's horizon)
     users        id, name, created_at
+    tokens       user_id (primary key), hash (SHA-256 of the participant's secret token; never the token)
     pairs        id, user_id, position, episode_1, start_1, horizon_1, episode_2, start_2, horizon_2
+                 (horizon_i: the segment length shown)
     choices      pair_id (primary key: a pair is labelled once), user_id, choice ∈ {left, right, tie}
     criteria     id, user_id, text                (history; the latest row is the person's criterion)
     adaptations  id, user_id, n_labels, z_w, z_l (JSON [d_e]), final_loss, seconds
     survey_items id, user_id, adaptation_id, episode, start, methods (JSON, displayed order), plans (JSON)
     survey_votes item_id (primary key), user_id, option, method
+    undone       id, pair_id, user_id, choice, labelled_at   (labels taken back with "previous pair")
+    instructions_read  user_id, sha256 of the instructions text   (the person pressed "continue")
 
 Side 1 of a pair is shown on the left: label 1.0 = left preferred, 0.0 = right, 0.5 = can't tell (tie).
 Connections come from a pool, one thread at a time each; writers take the write lock up front
@@ -32,8 +37,9 @@ import numpy as np
 
 from ple_jax.errors import PleInputError, require
 
-SCHEMA_VERSION = "1"
+SCHEMA_VERSION = "2"  # 2 adds tokens, undone, instructions_read to 1 (opened in place: only new tables)
 CHOICES = {"left": 1.0, "right": 0.0, "tie": 0.5}
+STUDY_FORMAT = "ple_jax.label_study/1"
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -61,11 +67,20 @@ CREATE TABLE IF NOT EXISTS survey_items (
 CREATE TABLE IF NOT EXISTS survey_votes (
     item_id INTEGER PRIMARY KEY REFERENCES survey_items(id), user_id INTEGER NOT NULL REFERENCES users(id),
     option INTEGER NOT NULL, method TEXT NOT NULL, created_at REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS tokens (
+    user_id INTEGER PRIMARY KEY REFERENCES users(id), hash TEXT NOT NULL UNIQUE, created_at REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS undone (
+    id INTEGER PRIMARY KEY, pair_id INTEGER NOT NULL REFERENCES pairs(id), user_id INTEGER NOT NULL REFERENCES users(id),
+    choice TEXT NOT NULL, labelled_at REAL NOT NULL, created_at REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS instructions_read (
+    user_id INTEGER NOT NULL REFERENCES users(id), sha256 TEXT NOT NULL, created_at REAL NOT NULL,
+    PRIMARY KEY (user_id, sha256));
 CREATE INDEX IF NOT EXISTS pairs_user ON pairs (user_id, position);
 CREATE INDEX IF NOT EXISTS choices_user ON choices (user_id);
 """
 
-TABLES = ("users", "pairs", "choices", "criteria", "adaptations", "survey_items", "survey_votes")
+TABLES = ("users", "tokens", "pairs", "choices", "criteria", "adaptations", "survey_items", "survey_votes", "undone", "instructions_read")
+SQL_INT = (-(2**63), 2**63 - 1)  # what an INTEGER column holds; a larger id names nothing
 
 
 class Conflict(PleInputError):
@@ -91,6 +106,7 @@ class LabelStore:
                 c.executescript(SCHEMA)  # CREATE … IF NOT EXISTS: safe to repeat
             with self.write() as c:
                 c.execute("INSERT OR IGNORE INTO meta VALUES ('schema', ?)", (SCHEMA_VERSION,))
+                c.execute("UPDATE meta SET value = ? WHERE key = 'schema' AND value = '1'", (SCHEMA_VERSION,))  # 1 -> 2: new tables only
         except sqlite3.DatabaseError as e:
             raise PleInputError(f"{self.path}: not a usable SQLite database ({e})") from None
         schema = self.meta().get("schema")
@@ -150,13 +166,18 @@ class LabelStore:
     def meta(self) -> dict[str, str]:
         return {r["key"]: r["value"] for r in self.read("SELECT key, value FROM meta")}
 
-    def bind_dataset(self, fingerprint: str, horizon: int, source: str, episodes: int | None = None) -> None:
-        """Record (first use) or check (later uses) which dataset and horizon the pairs index (episodes: its
-        episode count, recorded too; a database bound before it was recorded gets it at its next use)."""
+    def bind_dataset(self, fingerprint: str, horizon: int, source: str, episodes: int | None = None, segment_length: int | None = None) -> None:
+        """Record (first use) or check (later uses) which dataset, planner horizon and segment length the pairs
+        index (episodes: its episode count, recorded too; a database bound before it was recorded gets it at its
+        next use). segment_length: steps each side of a pair shows (default: the horizon; a database made
+        before it was recorded has the horizon's)."""
+        seg = int(horizon if segment_length is None else segment_length)
         with self.write() as c:
+            fresh = c.execute("SELECT COUNT(*) FROM meta WHERE key = 'horizon'").fetchone()[0] == 0
             c.execute("INSERT OR IGNORE INTO meta VALUES ('dataset_fingerprint', ?)", (fingerprint,))
             c.execute("INSERT OR IGNORE INTO meta VALUES ('horizon', ?)", (str(int(horizon)),))
             c.execute("INSERT OR IGNORE INTO meta VALUES ('dataset', ?)", (source,))
+            c.execute("INSERT OR IGNORE INTO meta VALUES ('segment_length', ?)", (str(seg if fresh else int(horizon)),))
         m = self.meta()
         require(
             m["dataset_fingerprint"] == fingerprint,
@@ -164,6 +185,8 @@ class LabelStore:
             f"not {source} ({fingerprint[:12]}…); use another --db",
         )
         require(int(m["horizon"]) == int(horizon), f"{self.path}: pairs have horizon {m['horizon']}, the checkpoint's model.horizon is {horizon}")
+        require(int(m["segment_length"]) == seg,
+                f"{self.path}: its pairs show segments of {m['segment_length']} steps, not {seg}; pass --segment-length {m['segment_length']} or use another --db")
         if episodes is not None:
             with self.write() as c:
                 c.execute("INSERT OR IGNORE INTO meta VALUES ('episodes', ?)", (str(int(episodes)),))
@@ -182,6 +205,12 @@ class LabelStore:
         require(h is not None, f"{self.path}: no dataset bound yet (no pairs)")
         return int(h)
 
+    @property
+    def segment_length(self) -> int:
+        """Steps each side of a pair shows (the horizon in a database made before it was recorded)."""
+        m = self.meta()
+        return int(m.get("segment_length", self.horizon))
+
     # ----- users and pairs -----
 
     def user_id(self, name: str) -> int:
@@ -193,8 +222,8 @@ class LabelStore:
     def users(self) -> list[str]:
         return [r["name"] for r in self.read("SELECT name FROM users ORDER BY id")]
 
-    def ensure_user(self, name: str, make_pairs, n_pairs: int, horizon: int) -> tuple[int, bool]:
-        """Create `name` (or find it) and top its pairs up to n_pairs; -> (user id, created).
+    def ensure_user(self, name: str, make_pairs, n_pairs: int, length: int) -> tuple[int, bool]:
+        """Create `name` (or find it) and top its pairs up to n_pairs of `length`-step segments; -> (user id, created).
 
         make_pairs(name, first, n) -> (e1, s1, e2, s2) int arrays [n]: pairs first … first+n−1, a pure
         function of (name, position). They are drawn before the write lock is taken; a concurrent request
@@ -212,9 +241,44 @@ class LabelStore:
             c.executemany(
                 "INSERT OR IGNORE INTO pairs (user_id, position, episode_1, start_1, horizon_1, episode_2, start_2, horizon_2, created_at)"
                 " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                [(uid, have + i, e1[i], s1[i], horizon, e2[i], s2[i], horizon, now) for i in range(len(e1))],
+                [(uid, have + i, e1[i], s1[i], length, e2[i], s2[i], length, now) for i in range(len(e1))],
             )
         return int(uid), created
+
+    # ----- tokens (only their hashes: access.token_hash) -----
+
+    def set_token(self, uid: int, token_hash: str, replace: bool = False) -> None:
+        """Give a participant the token of this hash; one who has one keeps it unless `replace` (the old
+        link stops working)."""
+        with self.write() as c:
+            if replace:
+                c.execute("DELETE FROM tokens WHERE user_id = ?", (uid,))
+            try:
+                c.execute("INSERT INTO tokens (user_id, hash, created_at) VALUES (?, ?, ?)", (uid, token_hash, time.time()))
+            except sqlite3.IntegrityError:
+                name = c.execute("SELECT name FROM users WHERE id = ?", (uid,)).fetchone()["name"]
+                raise Conflict(f"participant {name!r} already has a link (only its hash is stored, so it cannot be shown again); "
+                               "reissue it to revoke the old link and make a new one") from None
+
+    def has_token(self, name: str) -> bool:
+        return bool(self.read("SELECT 1 FROM tokens t JOIN users u ON u.id = t.user_id WHERE u.name = ?", (name,)))
+
+    def user_for_token(self, token_hash: str) -> tuple[int, str] | None:
+        """(user id, name) of the participant holding the token of this hash, or None."""
+        rows = self.read("SELECT u.id, u.name FROM tokens t JOIN users u ON u.id = t.user_id WHERE t.hash = ?", (token_hash,))
+        return (int(rows[0]["id"]), rows[0]["name"]) if rows else None
+
+    def participants(self) -> list[dict]:
+        """Everyone's progress, for the experimenter: name, labelled, total, adaptations, votes, link (has a token)."""
+        rows = self.read(
+            "SELECT u.name, (SELECT COUNT(*) FROM choices c WHERE c.user_id = u.id) AS labelled,"
+            " (SELECT COUNT(*) FROM pairs p WHERE p.user_id = u.id) AS total,"
+            " (SELECT COUNT(*) FROM adaptations a WHERE a.user_id = u.id) AS adaptations,"
+            " (SELECT COUNT(*) FROM survey_votes v WHERE v.user_id = u.id) AS votes,"
+            " EXISTS (SELECT 1 FROM tokens t WHERE t.user_id = u.id) AS link FROM users u ORDER BY u.id"
+        )
+        return [{"name": r["name"], "labelled": r["labelled"], "total": r["total"], "adaptations": r["adaptations"],
+                 "votes": r["votes"], "link": bool(r["link"])} for r in rows]
 
     def progress(self, uid: int) -> tuple[int, int]:
         """(labelled, total) pairs of a user."""
@@ -242,17 +306,44 @@ class LabelStore:
             except sqlite3.IntegrityError:
                 raise Conflict(f"pair {pair_id} is already labelled (labels are final)") from None
 
+    def undo_last(self, uid: int) -> int:
+        """Take back the person's latest label ("previous pair"): it moves to `undone` (kept, with when it was
+        given) and its pair is unlabelled again; -> the pair id. Labels an adaptation used stay final, so every
+        adaptation's labels (its first n_labels) are unchanged (Conflict)."""
+        with self.write() as c:
+            row = c.execute("SELECT pair_id, choice, created_at FROM choices WHERE user_id = ? ORDER BY created_at DESC, rowid DESC LIMIT 1",
+                            (uid,)).fetchone()
+            if row is None:
+                raise Conflict("no label to take back")
+            n = c.execute("SELECT COUNT(*) FROM choices WHERE user_id = ?", (uid,)).fetchone()[0]
+            used = c.execute("SELECT COALESCE(MAX(n_labels), 0) FROM adaptations WHERE user_id = ?", (uid,)).fetchone()[0]
+            if n <= used:
+                raise Conflict(f"your adaptation used your first {used} labels: they are final")
+            c.execute("INSERT INTO undone (pair_id, user_id, choice, labelled_at, created_at) VALUES (?, ?, ?, ?, ?)",
+                      (row["pair_id"], uid, row["choice"], row["created_at"], time.time()))
+            c.execute("DELETE FROM choices WHERE pair_id = ?", (row["pair_id"],))
+            return int(row["pair_id"])
+
     def labelled_pairs(self, uid: int, first: int | None = None) -> dict[str, np.ndarray]:
         """The user's labelled pairs in labelling order (the first `first` of them, if given):
-        episode_1, start_1, episode_2, start_2 [N] int, label [N] float."""
+        episode_1, start_1, episode_2, start_2, length (steps shown) [N] int, label [N] float."""
         rows = self.read(
-            "SELECT p.episode_1, p.start_1, p.episode_2, p.start_2, c.choice FROM choices c JOIN pairs p ON p.id = c.pair_id "
+            "SELECT p.episode_1, p.start_1, p.episode_2, p.start_2, p.horizon_1 AS length, c.choice FROM choices c JOIN pairs p ON p.id = c.pair_id "
             "WHERE c.user_id = ? ORDER BY c.created_at, c.rowid LIMIT ?",
             (uid, -1 if first is None else int(first)),
         )
-        out = {k: np.asarray([r[k] for r in rows], np.int32) for k in ("episode_1", "start_1", "episode_2", "start_2")}
+        out = {k: np.asarray([r[k] for r in rows], np.int32) for k in ("episode_1", "start_1", "episode_2", "start_2", "length")}
         out["label"] = np.asarray([CHOICES[r["choice"]] for r in rows], np.float32)
         return out
+
+    # ----- instructions -----
+
+    def mark_instructions_read(self, uid: int, sha256: str) -> None:
+        with self.write() as c:
+            c.execute("INSERT OR IGNORE INTO instructions_read (user_id, sha256, created_at) VALUES (?, ?, ?)", (uid, sha256, time.time()))
+
+    def instructions_read(self, uid: int, sha256: str) -> bool:
+        return bool(self.read("SELECT 1 FROM instructions_read WHERE user_id = ? AND sha256 = ?", (uid, sha256)))
 
     # ----- criterion -----
 
@@ -330,16 +421,72 @@ class LabelStore:
 
     def export_labels(self, path: str | Path, include_empty: bool = False) -> dict[str, int]:
         """Write every user's labels as `ple_jax.labels/1` (data/labels.save_labels) with the bound dataset's
-        identity (`dataset`); -> {user: n labels}."""
+        identity (`dataset`), over the planner's horizon (segments longer than it become their H-step windows,
+        `segment_windows`); -> {user: n pairs written}."""
         import jax.numpy as jnp
 
         from ple_jax.data.labels import PreferenceLabels, save_labels
 
         users = {}
         for name in self.users():
-            p = self.labelled_pairs(self.user_id(name))
+            p = segment_windows(self.labelled_pairs(self.user_id(name)), self.horizon)
             if p["label"].size or include_empty:
                 users[name] = PreferenceLabels(*(jnp.asarray(p[k]) for k in ("episode_1", "start_1", "episode_2", "start_2")), label=jnp.asarray(p["label"]))
         require(bool(users), f"{self.path}: no labels to export yet")
         save_labels(path, users, self.horizon, dataset=self.dataset())
         return {n: l.num_pairs for n, l in users.items()}
+
+    def study(self, instructions: str | None = None) -> dict:
+        """The whole study as one JSON document (`ple_jax.label_study/1`): the dataset, horizon and segment
+        length, the instructions shown, and per participant every pair shown (with its label, if any, and
+        when), labels taken back, criteria (history), adaptations, survey items (methods in displayed order,
+        the plans shown) with their votes, and when they read the instructions; plus the survey counts.
+        No token hashes."""
+        people = {}
+        for u in self.read("SELECT id, name, created_at FROM users ORDER BY id"):
+            uid = int(u["id"])
+            pairs = self.read("SELECT p.*, c.choice, c.created_at AS labelled_at FROM pairs p LEFT JOIN choices c ON c.pair_id = p.id "
+                              "WHERE p.user_id = ? ORDER BY p.position", (uid,))
+            position = {int(r["id"]): int(r["position"]) for r in pairs}
+            items = self.read("SELECT s.*, v.option, v.method, v.created_at AS voted_at FROM survey_items s "
+                              "LEFT JOIN survey_votes v ON v.item_id = s.id WHERE s.user_id = ? ORDER BY s.id", (uid,))
+            people[u["name"]] = {
+                "created_at": u["created_at"],
+                "pairs": [{"position": r["position"], "episode_1": r["episode_1"], "start_1": r["start_1"], "episode_2": r["episode_2"],
+                           "start_2": r["start_2"], "length": r["horizon_1"], "choice": r["choice"], "label": CHOICES.get(r["choice"]),
+                           "labelled_at": r["labelled_at"]} for r in pairs],
+                "undone": [{"position": position[int(r["pair_id"])], "choice": r["choice"], "labelled_at": r["labelled_at"], "undone_at": r["created_at"]}
+                           for r in self.read("SELECT * FROM undone WHERE user_id = ? ORDER BY id", (uid,))],
+                "criteria": [{"text": r["text"], "created_at": r["created_at"]}
+                             for r in self.read("SELECT text, created_at FROM criteria WHERE user_id = ? ORDER BY id", (uid,))],
+                "adaptations": [{"id": r["id"], "n_labels": r["n_labels"], "z_w": json.loads(r["z_w"]), "z_l": json.loads(r["z_l"]),
+                                 "final_loss": r["final_loss"], "seconds": r["seconds"], "created_at": r["created_at"]}
+                                for r in self.read("SELECT * FROM adaptations WHERE user_id = ? ORDER BY id", (uid,))],
+                "survey": [{"item_id": r["id"], "adaptation_id": r["adaptation_id"], "episode": r["episode"], "start": r["start"],
+                            "methods": json.loads(r["methods"]), "plans": json.loads(r["plans"]), "option": r["option"], "method": r["method"],
+                            "created_at": r["created_at"], "voted_at": r["voted_at"]} for r in items],
+                "instructions_read": [{"sha256": r["sha256"], "created_at": r["created_at"]}
+                                      for r in self.read("SELECT sha256, created_at FROM instructions_read WHERE user_id = ?", (uid,))],
+            }
+        m = self.meta()
+        return {"format": STUDY_FORMAT, "exported_at": time.time(), "dataset": self.dataset(),
+                "horizon": int(m["horizon"]) if "horizon" in m else None,
+                "segment_length": self.segment_length if "horizon" in m else None,
+                "instructions": instructions, "participants": people, "survey": self.survey_results()}
+
+
+def segment_windows(p: dict[str, np.ndarray], horizon: int) -> dict[str, np.ndarray]:
+    """Labelled pairs of L-step segments (LabelStore.labelled_pairs) -> pairs of the planner's H-step windows:
+    each side's ⌊L/H⌋ aligned windows start + k·H, window k of side 1 against window k of side 2, each with the
+    pair's label (the person judged the whole segment; the planner's objective scores H steps at a time). L = H
+    leaves the pairs as they are. Pair-major order, so a person's first n pairs stay the first windows."""
+    length = np.asarray(p["length"], np.int64)
+    require(bool((length >= horizon).all()), f"segments of {length.min() if length.size else 0} steps are shorter than the horizon {horizon}")
+    k = length // horizon
+    idx = np.repeat(np.arange(length.size), k)
+    offset = (np.arange(idx.size) - np.repeat(np.cumsum(k) - k, k)) * horizon
+    out = {f: np.asarray(p[f])[idx] for f in ("episode_1", "episode_2", "label")}
+    for f in ("start_1", "start_2"):
+        out[f] = (np.asarray(p[f])[idx] + offset).astype(np.int32)
+    out["length"] = np.full(idx.size, horizon, np.int32)
+    return out

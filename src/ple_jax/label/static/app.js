@@ -2,13 +2,29 @@
 // (label/render.py); this file only draws them and talks to the JSON API (label/server.py).
 "use strict";
 
-const state = { user: null, pair: null, busy: false, anims: [], speed: 0.5, generated: 0, surveyItem: null };
+const state = {
+  user: null, pair: null, busy: false, anims: [], speed: 0.5, generated: 0, surveyItem: null,
+  paused: false, scrub: 0, adaptedLabels: 0, labelled: 0, total: 0, info: null,
+};
 window.pleState = state; // read by the browser test
 
 const $ = (id) => document.getElementById(id);
 
+// The personal link is http://host:port/#token=…: a fragment never reaches the server in a URL (nor a
+// Referer); it is kept for this tab only (sessionStorage) and sent as a Bearer token. label/access.py.
+function readToken() {
+  const m = location.hash.match(/token=([A-Za-z0-9_-]+)/);
+  if (m) {
+    sessionStorage.setItem("pleToken", m[1]);
+    history.replaceState(null, "", location.pathname + location.search); // out of the address bar and history
+  }
+  return sessionStorage.getItem("pleToken");
+}
+const token = readToken();
+
 async function api(method, path, body) {
   const opt = { method, headers: {} };
+  if (token) opt.headers["Authorization"] = `Bearer ${token}`;
   if (body !== undefined) {
     opt.headers["Content-Type"] = "application/json";
     opt.body = JSON.stringify(body);
@@ -16,7 +32,11 @@ async function api(method, path, body) {
   const r = await fetch(path, opt);
   let doc = {};
   try { doc = await r.json(); } catch (e) { doc = { error: `HTTP ${r.status}` }; }
-  if (!r.ok) throw new Error(doc.error || `HTTP ${r.status}`);
+  if (!r.ok) {
+    const err = new Error(doc.error || `HTTP ${r.status}`);
+    err.status = r.status;
+    throw err;
+  }
   return doc;
 }
 
@@ -39,10 +59,15 @@ class Animation {
     this.bounds = bounds || topBounds([traj]);
     canvas.dataset.frames = String(this.T);
   }
+  period() { return (this.traj.dt * 1000) / state.speed; }
   tick(now) {
-    const period = (this.traj.dt * 1000) / state.speed;
-    const f = Math.floor(Math.max(0, now - this.start) / period) % (this.T + 4); // short pause at the end
-    this.frame = Math.min(f, this.T - 1);
+    if (this.group === "pair" && state.paused) { // paused: the scrub bar says which frame
+      this.frame = Math.min(state.scrub, this.T - 1);
+    } else {
+      const f = Math.floor(Math.max(0, now - this.start) / this.period()) % (this.T + 4); // short pause at the end
+      this.frame = Math.min(f, this.T - 1);
+      if (this.group === "pair") { state.scrub = this.frame; $("scrub").value = String(this.frame); }
+    }
     this.draw(this.frame);
   }
   draw(i) {
@@ -112,6 +137,20 @@ function animate(group, pairs) {
   }
 }
 
+function setPaused(paused) {
+  state.paused = paused;
+  $("play").textContent = paused ? "▶ play" : "❚❚ pause";
+  if (!paused) { // play on from the frame on screen
+    const now = performance.now();
+    for (const a of state.anims) if (a.group === "pair") a.start = now - state.scrub * a.period();
+  }
+}
+
+function scrubTo(frame) {
+  state.scrub = frame;
+  setPaused(true);
+}
+
 function loop(now) {
   requestAnimationFrame(loop); // first: one bad frame must not stop every animation
   for (const a of state.anims) a.tick(now);
@@ -119,31 +158,56 @@ function loop(now) {
 
 // ----- labelling -----
 
+const userPath = (rest) => `/api/users/${encodeURIComponent(state.user)}${rest}`;
+
 function showProgress(doc) {
   $("progress").textContent = `${doc.labelled} / ${doc.total}`;
   state.labelled = doc.labelled;
   state.total = doc.total;
+  $("undo").disabled = doc.labelled <= state.adaptedLabels; // labels an adaptation used are final
 }
 
 async function loadNext() {
-  const doc = await api("GET", `/api/users/${encodeURIComponent(state.user)}/next`);
+  const doc = await api("GET", userPath("/next"));
   showProgress(doc);
   const finished = doc.done;
   $("pair").hidden = finished;
+  $("playback").hidden = finished;
   $("done").hidden = !finished;
   for (const id of ["choose-left", "choose-tie", "choose-right"]) $(id).disabled = finished;
   state.pair = finished ? null : doc;
-  if (!finished) animate("pair", [[$("left"), doc.left], [$("right"), doc.right]]);
-  else state.anims = state.anims.filter((a) => a.group !== "pair");
+  if (!finished) {
+    $("scrub").max = String(doc.left.segments.length - 1);
+    state.scrub = 0;
+    animate("pair", [[$("left"), doc.left], [$("right"), doc.right]]);
+    setPaused(state.paused); // a paused page stays paused, at the new pair's first frame
+  } else state.anims = state.anims.filter((a) => a.group !== "pair");
 }
 
 async function choose(choice) {
   if (!state.pair || state.busy) return;
   state.busy = true;
   try {
-    const doc = await api("POST", `/api/users/${encodeURIComponent(state.user)}/labels`, { pair_id: state.pair.pair_id, choice });
+    const doc = await api("POST", userPath("/labels"), { pair_id: state.pair.pair_id, choice });
     showProgress(doc);
     setStatus("label-status", `saved: ${choice}`);
+    await loadNext();
+  } catch (e) {
+    if (e.status === 409) { // labelled meanwhile (another tab or window): go on with the next pair
+      setStatus("label-status", "that pair was already labelled (in another tab?): here is the next one");
+      try { await loadNext(); } catch (e2) { setStatus("label-status", e2.message, true); }
+    } else setStatus("label-status", e.message, true);
+  } finally {
+    state.busy = false;
+  }
+}
+
+async function undo() {
+  if (state.busy) return;
+  state.busy = true;
+  try {
+    await api("POST", userPath("/undo"), {});
+    setStatus("label-status", "label taken back: choose again");
     await loadNext();
   } catch (e) {
     setStatus("label-status", e.message, true);
@@ -152,16 +216,45 @@ async function choose(choice) {
   }
 }
 
-async function start() {
-  const name = $("name").value.trim();
+async function enter(doc) {
+  // doc: the person's document (/api/me, or the answer to signing in with --auth none)
+  state.user = doc.user;
+  state.adaptedLabels = doc.adapted_labels || 0;
+  $("who").textContent = doc.user;
+  $("criterion").value = doc.criterion || "";
+  $("signin").hidden = true;
+  if (state.info.instructions && !doc.instructions_read) {
+    const ins = await api("GET", "/api/instructions");
+    const box = $("instructions-text");
+    box.innerHTML = "";
+    for (const para of ins.text.split(/\n\s*\n/)) { // plain text: paragraphs, never HTML
+      const p = document.createElement("p");
+      p.textContent = para;
+      box.appendChild(p);
+    }
+    $("instructions").hidden = false;
+    return;
+  }
+  $("instructions").hidden = true;
+  $("app").hidden = false;
+  await loadNext();
+}
+
+async function instructionsDone() {
   try {
-    const doc = await api("POST", "/api/users", { name });
-    state.user = doc.user;
-    $("who").textContent = doc.user;
-    $("criterion").value = doc.criterion || "";
-    $("signin").hidden = true;
+    await api("POST", userPath("/instructions"), {});
+    $("instructions").hidden = true;
     $("app").hidden = false;
     await loadNext();
+  } catch (e) {
+    setStatus("instructions-status", e.message, true);
+  }
+}
+
+async function start() { // --auth none only: sign in with a name
+  const name = $("name").value.trim();
+  try {
+    await enter(await api("POST", "/api/users", { name }));
   } catch (e) {
     setStatus("signin-status", e.message, true);
   }
@@ -169,7 +262,7 @@ async function start() {
 
 async function saveCriterion() {
   try {
-    const doc = await api("POST", `/api/users/${encodeURIComponent(state.user)}/criterion`, { text: $("criterion").value });
+    const doc = await api("POST", userPath("/criterion"), { text: $("criterion").value });
     setStatus("criterion-status", `saved (${doc.criterion.length} characters)`);
   } catch (e) {
     setStatus("criterion-status", e.message, true);
@@ -180,7 +273,9 @@ async function adapt() {
   $("adapt").disabled = true;
   setStatus("adapt-status", "adapting…");
   try {
-    const doc = await api("POST", `/api/users/${encodeURIComponent(state.user)}/adapt`, {});
+    const doc = await api("POST", userPath("/adapt"), {});
+    state.adaptedLabels = doc.n_labels;
+    $("undo").disabled = state.labelled <= state.adaptedLabels;
     setStatus("adapt-status", `adapted on ${doc.n_labels} labels in ${doc.seconds.toFixed(1)} s (loss ${doc.final_loss.toFixed(3)}): motions generated for you`);
     const box = $("generated");
     box.innerHTML = "";
@@ -202,7 +297,7 @@ async function adapt() {
 async function survey() {
   setStatus("survey-status", "generating…");
   try {
-    const doc = await api("POST", `/api/users/${encodeURIComponent(state.user)}/survey`, {});
+    const doc = await api("POST", userPath("/survey"), {});
     state.surveyItem = doc.item_id;
     const box = $("survey-options");
     box.innerHTML = "";
@@ -227,7 +322,7 @@ async function survey() {
 
 async function vote(option) {
   try {
-    await api("POST", `/api/users/${encodeURIComponent(state.user)}/survey/${state.surveyItem}`, { option });
+    await api("POST", userPath(`/survey/${state.surveyItem}`), { option });
     setStatus("survey-status", `vote recorded (option ${String.fromCharCode(65 + option)})`);
     $("survey-options").querySelectorAll("button.vote").forEach((b) => (b.disabled = true));
   } catch (e) {
@@ -236,9 +331,10 @@ async function vote(option) {
 }
 
 document.addEventListener("keydown", (ev) => {
-  if (!state.user || ["TEXTAREA", "INPUT", "SELECT"].includes(document.activeElement.tagName)) return;
+  if (!state.user || $("app").hidden || ["TEXTAREA", "INPUT", "SELECT"].includes(document.activeElement.tagName)) return;
   const choice = { ArrowLeft: "left", ArrowRight: "right", ArrowDown: "tie" }[ev.key];
   if (choice) { ev.preventDefault(); choose(choice); }
+  if (ev.key === "p") { ev.preventDefault(); setPaused(!state.paused); }
 });
 
 window.addEventListener("load", async () => {
@@ -247,16 +343,26 @@ window.addEventListener("load", async () => {
   $("choose-left").onclick = () => choose("left");
   $("choose-right").onclick = () => choose("right");
   $("choose-tie").onclick = () => choose("tie");
+  $("undo").onclick = undo;
+  $("play").onclick = () => setPaused(!state.paused);
+  $("scrub").addEventListener("input", (ev) => scrubTo(parseInt(ev.target.value, 10)));
+  $("instructions-done").onclick = instructionsDone;
   $("save-criterion").onclick = saveCriterion;
   $("adapt").onclick = adapt;
   $("survey").onclick = survey;
-  $("speed").onchange = (ev) => { state.speed = parseFloat(ev.target.value); };
+  $("speed").onchange = (ev) => { state.speed = parseFloat(ev.target.value); setPaused(state.paused); };
+  requestAnimationFrame(loop);
   try {
-    const info = await api("GET", "/api/info");
-    $("info").textContent = `${info.task} · ${info.episodes} episodes · segments of ${info.horizon} steps · ${info.pairs} pairs per person`;
+    const info = state.info = await api("GET", "/api/info");
+    $("info").textContent = `${info.task} · ${info.episodes} episodes · segments of ${info.segment_length} steps · ${info.pairs} pairs per person`;
     $("criterion").maxLength = info.max_text;
+    if (info.auth === "none") { $("signin").hidden = false; return; }
+    if (!token) { $("nolink").hidden = false; return; }
+    const me = await api("GET", "/api/me");
+    if (me.role === "experimenter") { location.replace("/experimenter"); return; }
+    await enter(me);
   } catch (e) {
     $("info").textContent = e.message;
+    if (e.status === 401) $("nolink").hidden = false;
   }
-  requestAnimationFrame(loop);
 });
