@@ -30,8 +30,11 @@ def test_label_serves_on_loopback_and_stops_on_ctrl_c(toy_files, backend, tmp_pa
     boot = ("import faulthandler, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
             "faulthandler.register(signal.SIGUSR1); from ple_jax.cli import main; sys.exit(main())")
     links = tmp_path / "links.tsv"
+    instructions = tmp_path / "instructions.txt"
+    instructions.write_text("Welcome.\n\nPick the better one.\n")
     cmd = [sys.executable, "-c", boot, "label", "--dataset", str(dataset), "--checkpoint", str(run), "--db", str(db), "--port", "0",
-           "--pairs", str(backend.cfg.pairs), "--no-warmup", "--participants", "alice", "bob", "--links", str(links)]
+           "--pairs", str(backend.cfg.pairs), "--no-warmup", "--participants", "alice", "bob", "--links", str(links),
+           "--segment-length", "16", "--instructions", str(instructions)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     lines = []
     try:
@@ -49,6 +52,7 @@ def test_label_serves_on_loopback_and_stops_on_ctrl_c(toy_files, backend, tmp_pa
         info = json.loads(urllib.request.urlopen(url + "/api/info", timeout=30).read())
         assert info["task"] == "pointmass" and info["pairs"] == backend.cfg.pairs and info["horizon"] == 8
         assert info["auth"] == "tokens" and "users" not in info  # no one's name without the experimenter token
+        assert info["segment_length"] == 16 and info["instructions"] is True
 
         def get(path, token):
             req = urllib.request.Request(url + path, headers={"Authorization": f"Bearer {token}"})
@@ -58,6 +62,8 @@ def test_label_serves_on_loopback_and_stops_on_ctrl_c(toy_files, backend, tmp_pa
         printed = dict(re.findall(r"participant (\w+): http://127\.0\.0\.1:\d+/#token=([\w-]+)", out))
         assert set(printed) == {"alice", "bob"} and printed["alice"] != printed["bob"], out
         assert get("/api/me", printed["alice"])["user"] == "alice" and get("/api/me", printed["bob"])["user"] == "bob"
+        assert get("/api/instructions", printed["alice"])["text"] == "Welcome.\n\nPick the better one."
+        assert len(get("/api/users/bob/next", printed["bob"])["left"]["segments"]) == 16
         assert {l.split("\t")[0]: l.split("#token=")[1] for l in links.read_text().splitlines()} == printed
         assert links.stat().st_mode & 0o077 == 0  # readable by the experimenter only
         experimenter = re.search(r"experimenter page .*: (http://\S+)/experimenter#token=([\w-]+)", out).group(2)
