@@ -63,6 +63,8 @@ from ple_jax.diffusion.losses import denoising_error
 from ple_jax.diffusion.schedule import Schedule
 from ple_jax.errors import require
 from ple_jax.models.planner import Planner
+from ple_jax.parallel.memory import device_budget, plan_rows, row_chunks
+from ple_jax.parallel.sharding import mesh_axis, put, row_spec, to_host
 from ple_jax.types import Array, Metrics, Params, PRNGKey
 
 PRIORS = ("uniform", "gaussian", "fixed")
@@ -386,8 +388,6 @@ def _sharded_program(adapter: Adapter, mesh, name: str, with_hyper: bool, n_anch
     repeated adapt_users calls reuse the compiled program (as jit does for one device)."""
     from jax.sharding import PartitionSpec as P
 
-    from ple_jax.parallel.sharding import mesh_axis, row_spec
-
     ax = mesh_axis(mesh)
     hspec = P(ax) if with_hyper else None
     one = jnp.zeros((1,), jnp.int32)
@@ -407,16 +407,12 @@ class _Runner:
     same functions: rows split over devices, params / dataset / key replicated)."""
 
     def __init__(self, adapter: Adapter, mesh, params: Params, diffused: Array, key: PRNGKey, anchors: Array | None = None):
-        from ple_jax.parallel.sharding import mesh_axis, put
-
         self.adapter, self.mesh = adapter, mesh
         self.axis = None if mesh is None else mesh_axis(mesh)
         self.params, self.diffused, self.key, self.anchors = put((params, diffused, key, anchors), mesh)
 
     def rows(self, ids: np.ndarray, pairs: WinnerLoser, hyper: RowHyper | None) -> tuple[Array, WinnerLoser, RowHyper | None]:
         from jax.sharding import PartitionSpec as P
-
-        from ple_jax.parallel.sharding import put
 
         return put((ids, pairs, hyper), self.mesh, None if self.mesh is None else P(self.axis))
 
@@ -464,8 +460,6 @@ def plan_adapt(
     the budget is per device."""
     import time
 
-    from ple_jax.parallel.memory import device_budget, plan_rows
-
     cfg = adapter.cfg
     u = int(np.shape(user_ids)[0])
     hyper = default_hyper(cfg, u) if hyper is None else hyper
@@ -508,9 +502,6 @@ def adapt_users(
     do not depend on the chunking or the mesh. anchors [M, d_e]: the simplex space's embeddings
     (`dataset_anchors`; required there, refused in the box space). Host loop, not jittable.
     """
-    from ple_jax.parallel.memory import row_chunks
-    from ple_jax.parallel.sharding import to_host
-
     cfg = adapter.cfg
     check_pairs(pairs)
     u = int(np.shape(user_ids)[0])

@@ -35,8 +35,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ple_jax.adapt import adapt_users, anchors_for, make_adapt
+from ple_jax.analysis.latent import episode_embeddings
 from ple_jax.config import AdaptConfig, SampleConfig
+from ple_jax.data.labels import PreferenceLabels, WinnerLoser, to_winner_loser, user_ids
 from ple_jax.errors import require
+from ple_jax.evaluate.results import mean_se
+from ple_jax.label.backend import make_chain_sampler, random_dataset_states
+from ple_jax.label.people import panel, person_utility, standardiser
+from ple_jax.pretrain import prepare_data
 
 CONDITIONS = ("oracle-bottom", "diffuser", "ple", "ple-clean-pairs", "oracle-top")
 
@@ -82,11 +89,9 @@ def episode_utilities(utility_fn, observations: np.ndarray, lengths: np.ndarray,
     return np.where(n > 0, np.where(valid, util, 0.0).sum(-1) / np.maximum(n, 1), np.nan)
 
 
-def draw_clean_pairs(rng: np.random.Generator, tops: list, bottoms: list, lengths: np.ndarray, horizon: int, counts, n: int) -> "WinnerLoser":
+def draw_clean_pairs(rng: np.random.Generator, tops: list, bottoms: list, lengths: np.ndarray, horizon: int, counts, n: int) -> WinnerLoser:
     """Clean pairs per person p: counts[p] ≤ n pairs of a uniformly drawn segment of one of tops[p]'s episodes
     (winner) over one of bottoms[p]'s (loser), padded to n -> WinnerLoser [P, n]."""
-    from ple_jax.data.labels import WinnerLoser
-
     cols = [[], [], [], [], []]
     for top, bottom, c in zip(tops, bottoms, counts):
         e_w, e_l = rng.choice(top, n), rng.choice(bottom, n)
@@ -99,8 +104,6 @@ def draw_clean_pairs(rng: np.random.Generator, tops: list, bottoms: list, length
 
 
 def _mean_se(x: np.ndarray) -> dict:
-    from ple_jax.evaluate.results import mean_se
-
     return dict(zip(("mean", "se"), mean_se(x)[:2]))
 
 
@@ -108,13 +111,6 @@ def steer_report(pre, episodes, people: dict, task: str, cfg: SteerConfig = Stee
     """people: {name: PreferenceLabels} of simulated people of `task`'s panel (names from label/people.py).
     Returns {"config", "people": {name: {conditions: {c: mean ± se}, paired: {c − diffuser}, reach, lift,
     episode_utility: {top, bottom, all}, z_distance}}} (see the module docstring)."""
-    from ple_jax.adapt import adapt_users, anchors_for, make_adapt
-    from ple_jax.analysis.latent import episode_embeddings
-    from ple_jax.data.labels import to_winner_loser, user_ids
-    from ple_jax.label.backend import make_chain_sampler, random_dataset_states
-    from ple_jax.label.people import panel, person_utility, standardiser
-    from ple_jax.pretrain import prepare_data
-
     cfg = cfg.validate()
     mcfg = pre.trainer.model_cfg
     h, d_e = mcfg.horizon, mcfg.d_e
@@ -208,8 +204,6 @@ def steer_report(pre, episodes, people: dict, task: str, cfg: SteerConfig = Stee
 def clean_pair_labels(doc: dict) -> dict:
     """The clean pairs of a steer report as labels {person: PreferenceLabels} (segment 1 the winner), for
     `ple-jax compare --labels` to test closed loop what the inversion does with them."""
-    from ple_jax.data.labels import PreferenceLabels
-
     out = {}
     for name, r in doc["people"].items():
         c = r["clean_pairs"]

@@ -40,6 +40,7 @@ from flax import struct
 from ple_jax.data.episodes import Episodes
 from ple_jax.data.labels import WinnerLoser
 from ple_jax.errors import require
+from ple_jax.pretrain import prepare_data
 from ple_jax.types import Array, Params, PRNGKey
 
 
@@ -56,8 +57,6 @@ class BaselineData:
 
 def make_data(pre: Any, episodes: Episodes, terminated=None) -> BaselineData:
     """BaselineData of `episodes` normalised with the pretrained run's normaliser."""
-    from ple_jax.pretrain import prepare_data
-
     return BaselineData(prepare_data(episodes, pre.trainer.model_cfg, pre.normalizer), episodes, terminated)
 
 

@@ -32,6 +32,9 @@ from ple_jax.config import AdaptConfig, DiffusionConfig, ModelConfig, PretrainCo
 from ple_jax.data.episodes import from_arrays
 from ple_jax.data.labels import WinnerLoser
 from ple_jax.data.normalization import fit_normalizer
+from ple_jax.evaluate.synthetic import random_params
+from ple_jax.models.planner import count_params
+from ple_jax.pretrain import Pretrained, TrainState, make_pretrain, prepare_data
 
 SIZES = {
     # hopper sizes; U-Nets of the paper's and Diffuser's sizes
@@ -44,9 +47,6 @@ SIZES = {
 def synthetic_setup(model_cfg: ModelConfig, n_users: int, n_pairs: int = 50, episodes: int = 64, length: int = 200,
                     diffusion_steps: int = 200, seed: int = 0):
     """(pre, data, pairs [U, N]) with a random planner and random data of the model's sizes."""
-    from ple_jax.evaluate.synthetic import random_params
-    from ple_jax.pretrain import Pretrained, TrainState, make_pretrain, prepare_data
-
     trainer = make_pretrain(model_cfg, DiffusionConfig(n_steps=diffusion_steps), PretrainConfig())
     params = random_params(trainer.planner, seed)
     pre = Pretrained(trainer, TrainState(jnp.zeros((), jnp.int32), params, params, None), None, {}, 0)
@@ -139,8 +139,6 @@ def measure_costs(size: str, users=(1, 4), methods=("ple", "guided", "dpo", "lor
                 print(f"{name:7s} U={u:3d}  compile {r['compile_s']:6.1f} s  {r['s_per_update'] * 1e3:8.2f} ms/update  "
                       f"peak {mem:8.1f} MiB  {r['trainable_params_per_user']:,} params/user", flush=True)
         results[name] = {"rows": rows, **per_user_slopes(rows)}
-    from ple_jax.models.planner import count_params
-
     pre, _, _ = synthetic_setup(model_cfg, 1)
     return {
         "format": "ple_jax.baselines_cost/1",

@@ -16,21 +16,28 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import time
 from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from ple_jax.adapt.inversion import AdaptData, anchors_for, check_anchors, make_adapt
+from ple_jax.baselines import iql as iql_lib
 from ple_jax.baselines import lora as lora_lib
+from ple_jax.baselines import preference_transformer as pt_lib
 from ple_jax.baselines.base import BaselineData, Program, cost_report, strip_metrics, timing_summary
 from ple_jax.baselines.dpo import DPOConfig, full_init, full_transform, make_dpo_trainer
+from ple_jax.baselines.iql import IQLConfig, iql_actions
+from ple_jax.baselines.preference_transformer import PTConfig
 from ple_jax.baselines.reward_model import GuidanceConfig, RewardConfig, RewardModel, StepReward, make_reward_trainer, reward_guided_eps
 from ple_jax.config import AdaptConfig, SampleConfig
 from ple_jax.data.labels import WinnerLoser
 from ple_jax.diffusion.sampling import null_eps, ple_guided_eps
 from ple_jax.errors import require
+from ple_jax.evaluate.agents import diffusion_agent, policy_agent
 from ple_jax.types import Array, Params, PRNGKey
 
 EpsFn = Callable[[Array, Array], Array]
@@ -123,8 +130,6 @@ class _DiffusionMethod(abc.ABC):
 
     def agent(self, pre, state=None, replan_every: int = 1):
         """evaluate.diffusion_agent for these users; roll out with run_evaluation(env, agent, eval_state(state), cfg)."""
-        from ple_jax.evaluate.agents import diffusion_agent
-
         t = pre.trainer
         return diffusion_agent(t.planner, pre.params, t.schedule, self.sample, pre.normalizer, self.eps_builder(pre), replan_every, name=self.name)
 
@@ -362,9 +367,6 @@ class PTIQLMethod:
         return {}
 
     def configs(self, pre, data: BaselineData):
-        from ple_jax.baselines.iql import IQLConfig
-        from ple_jax.baselines.preference_transformer import PTConfig
-
         ep = data.episodes
         pt = (self.pt or PTConfig()).replace(obs_dim=ep.obs_dim, act_dim=ep.act_dim, query_len=pre.trainer.model_cfg.horizon)
         return pt.validate(), (self.iql or IQLConfig()).validate()
@@ -383,13 +385,6 @@ class PTIQLMethod:
         fold_in(fold_in(key, id_u), 0) (PT) and fold_in(fold_in(key, id_u), 1) (IQL), id_u its stable id
         (user_ids, default the row): a user's result depends neither on the other users nor on how many there are.
         """
-        import time
-
-        import numpy as np
-
-        from ple_jax.baselines import iql as iql_lib
-        from ple_jax.baselines import preference_transformer as pt_lib
-
         pt_cfg, iql_cfg = self.configs(pre, data)
         ep = data.episodes
         ids = _ids(pairs, user_ids)
@@ -426,9 +421,6 @@ class PTIQLMethod:
     def agent(self, pre=None, state=None, replan_every: int = 1):
         """evaluate.policy_agent over the users' IQL actors (state = eval_state(...) rows); the policy acts at every
         step, so replan_every (the planners' argument) has nothing to change."""
-        from ple_jax.baselines.iql import iql_actions
-        from ple_jax.evaluate.agents import policy_agent
-
         deterministic = self.deterministic
         return policy_agent(lambda st, obs, key: iql_actions(st, obs, key, deterministic), stateful=True, name=self.name)
 

@@ -82,6 +82,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from ple_jax.data.d4rl import describe_d4rl
+from ple_jax.data.scores import d4rl_reference
 from ple_jax.errors import PleInputError, require
 
 BUILDER_VERSION = "ple_jax.data.build/2"  # /2: episodes in per-slot order (unbiased lengths)
@@ -249,6 +251,7 @@ def _programs(task: str, network, num_envs: int, chunk_steps: int, episode_lengt
     resets: an MJX compile costs minutes on a loaded 2-core CPU); then chunk_steps steps with actions
     uniform in the actuator range (use_random) or sampled from the policy, keys fold_in(key, t).
     """
+    # lazy: mujoco / MJX and brax load only where a rollout runs (reading or describing a built file needs neither)
     from ple_jax.behavior import make_policy_fn
     from ple_jax.envs import FreshAutoResetWrapper, make_env, step_transition
 
@@ -450,8 +453,6 @@ def read_summary(path: str | os.PathLike) -> dict:
 
 def dataset_info(path: str | os.PathLike) -> dict:
     """`ple-jax data info`: the build summary of a built dataset, else what describe_d4rl reads from the file."""
-    from ple_jax.data.d4rl import describe_d4rl
-
     try:
         with h5py.File(path, "r") as f:
             built = "build" in f.attrs
@@ -478,6 +479,7 @@ MEDIUM_KINDS = ("medium", "medium-replay", "medium-expert")
 
 def _load_run(task: str, policies: Path) -> dict:
     """index.json of a policy run, checked against the task's env."""
+    # lazy: mujoco / MJX and brax load only where a rollout runs (reading or describing a built file needs neither)
     from ple_jax.behavior import read_index
 
     require(policies.is_dir(), f"{policies}: policy directory not found (train one with experiments/train_behavior.py, or pass --policies DIR)")
@@ -497,6 +499,7 @@ def _load_run(task: str, policies: Path) -> dict:
 @functools.lru_cache(maxsize=None)
 def _env_sizes(task: str) -> tuple[int, int, int, int]:
     """(S, A, nq, nv) of a task."""
+    # lazy: mujoco / MJX and brax load only where a rollout runs (reading or describing a built file needs neither)
     from ple_jax.envs import make_env
 
     m = make_env(task).mj_model
@@ -528,8 +531,8 @@ def build_dataset(
     snapshot (sha256), budget, config and library versions is copied instead of rolled out again, which
     gives the same bytes. Every check runs before any rollout; a failed build leaves `out` as it was.
     """
+    # lazy: mujoco / MJX and brax load only where a rollout runs (reading or describing a built file needs neither)
     from ple_jax.behavior import PolicyNetwork, load_snapshot, params_template
-    from ple_jax.data.scores import d4rl_reference
 
     task, kind = parse_name(name)
     name = f"{task}-{kind}"

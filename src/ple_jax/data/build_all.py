@@ -24,12 +24,15 @@ import sys
 import time
 from pathlib import Path
 
+from ple_jax.checkpoint import write_json_atomic
 from ple_jax.data.build import (
     D4RL_EPISODES,
     D4RL_TRANSITIONS,
     KINDS,
     TASKS,
+    MEDIUM_KINDS,
     BuildConfig,
+    _sha256,
     build_dataset,
     default_medium_policies,
     read_summary,
@@ -123,8 +126,6 @@ def _policy_dirs(c: BuildAll) -> dict[str, Path]:
 def _policies_unchanged(path: Path, policies: Path, medium: Path | None = None) -> bool:
     """Whether every snapshot a file was built from still has the same bytes in its run (`policies`, or
     `medium` for a medium run's parts), and the file used the medium run if and only if there is one."""
-    from ple_jax.data.build import MEDIUM_KINDS, _sha256
-
     summary = read_summary(path)
     if summary.get("kind") in MEDIUM_KINDS and ("medium_policy_run" in summary) != (medium is not None):
         return False
@@ -270,8 +271,6 @@ def main(c: BuildAll) -> int:
         for task in c.tasks:
             build_task(task, c, cfg, log=lambda m: print(m, flush=True))
     found = summarise(c.out)
-    from ple_jax.checkpoint import write_json_atomic
-
     write_json_atomic(c.out / "summary.json", {"datasets": found, "own_references": own_references(found)})
     if c.table is not None:
         command = f"python -m ple_jax.data.build_all --out {c.out} --table {c.table}"

@@ -25,7 +25,7 @@ import numpy as np
 from flax import struct
 from tqdm.auto import tqdm
 
-from ple_jax.data.scores import ScoreReference
+from ple_jax.data.scores import ScoreReference, reference_from_returns
 from ple_jax.errors import require
 from ple_jax.evaluate.agents import Agent, policy_agent
 from ple_jax.evaluate.criteria import Criteria
@@ -226,8 +226,6 @@ def random_agent(env) -> Agent:
 def measure_reference(env, expert: Agent, cfg: EvalConfig, expert_states: Any = None, source: str = "measured") -> ScoreReference:
     """Our own score reference: mean returns of uniform random actions and of an expert agent (e.g.
     policy_agent(load_policy(dir, 'expert'))) on the same episodes and seeds."""
-    from ple_jax.data.scores import reference_from_returns
-
     rnd = run_evaluation(env, random_agent(env), None, cfg, n_users=1)
     exp = run_evaluation(env, expert, expert_states, cfg, n_users=None if expert_states is not None else 1)
     return reference_from_returns(rnd.returns.reshape(-1), exp.returns.reshape(-1), source=source)

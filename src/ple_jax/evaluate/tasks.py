@@ -28,6 +28,7 @@ def canonical_task(name: str) -> str:
 def make_task_env(name: str, **kwargs):
     """The MJX env of an evaluation task (no auto-reset; episode_length = the time limit)."""
     key = canonical_task(name)
+    # lazy: mujoco / MJX load only when an env is built (task names and references need neither)
     if key == "pointmass":
         from ple_jax.envs.pointmass import PointMassEnv
 

@@ -79,6 +79,7 @@ class QDConfig:
 
 def feet_contact(obs: Array, alive: Array, contact_height: float) -> Array:
     """obs [..., T, 17], alive [..., T] (1 on real steps) -> fraction of alive steps each foot touches [..., 2]."""
+    # lazy: cli/qd.py imports QDConfig from this module to parse arguments (a fast `ple-jax qd --help`)
     from ple_jax.label.people import walker_feet
 
     right, left = walker_feet(obs)
@@ -109,6 +110,7 @@ def make_episode_fn(env, act, normalizer, episode_length: int):
 
 
 def _seed_policy(cfg: QDConfig):
+    # lazy: cli/qd.py imports QDConfig from this module to parse arguments (a fast `ple-jax qd --help`)
     from ple_jax.behavior import make_policy_fn
     from ple_jax.behavior.snapshots import load_snapshot
     from ple_jax.data.build import default_policies
@@ -131,6 +133,7 @@ def _built(cfg: QDConfig, env):
     from qdax.core.emitters.standard_emitters import MixingEmitter
     from qdax.core.map_elites import MAPElites
 
+    # lazy: cli/qd.py imports QDConfig from this module to parse arguments (a fast `ple-jax qd --help`)
     from ple_jax.envs import make_env
 
     snap, act = _seed_policy(cfg)
@@ -246,6 +249,7 @@ def load_repertoire(run_dir: str | Path) -> tuple[dict, QDConfig, int]:
     step, meta = ckpt.read_meta(mngr)
     require("qd" in meta, f"{run_dir}: not a ple-jax qd run")
     cfg = QDConfig(**meta["qd"], iterations=step)
+    # lazy: cli/qd.py imports QDConfig from this module to parse arguments (a fast `ple-jax qd --help`)
     from ple_jax.behavior.snapshots import params_template
 
     snap, _ = _seed_policy(cfg)
@@ -339,6 +343,7 @@ def export_dataset(run_dir: str | Path, out: str | Path, episodes: int = 800, mi
     whole export costs about what one chunk of 256 did."""
     import h5py
 
+    # lazy: cli/qd.py imports QDConfig from this module to parse arguments (a fast `ple-jax qd --help`)
     from ple_jax.data.d4rl import save_d4rl
     from ple_jax.data.episodes import from_arrays
     from ple_jax.envs import make_env
