@@ -57,7 +57,7 @@ stage_imitation() {  # the unadapted planner under each sampler setting: does it
 }
 stage_select() {  # β and u of the extension on held-out labels of each seed's teacher (never on returns)
   for s in ${SEEDS:-0 1 2}; do
-    [ -f "$RES/select-seed$s.json" ] || ${PY:-python} experiments/efficacy/select.py --checkpoint "$RUN/pretrain" --dataset "$DATA" \
+    [ -f "$RES/select-seed$s.json" ] || ${PY:-python} experiments/efficacy/select_hparams.py --checkpoint "$RUN/pretrain" --dataset "$DATA" \
       --teacher-queries 100 --n-query 50 --teacher-seed "$s" --seed "$s" --folds 3 --n-adapt "${SELECT_N_ADAPT:-300}" --out "$RES/select-seed$s.json"
   done
 }

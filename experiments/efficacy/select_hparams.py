@@ -2,8 +2,8 @@
 (k-fold cross-validation over every user's decided pairs, ple_jax.adapt.cross_validate). Nothing here sees a
 utility or a return.
 
-    python experiments/efficacy/select.py --run runs/demo --all-candidates --out experiments/results/efficacy/demo-select-seed0.json
-    python experiments/efficacy/select.py --checkpoint runs/R/pretrain --dataset F.hdf5 --teacher-queries 100 --n-query 50 \
+    python experiments/efficacy/select_hparams.py --run runs/demo --all-candidates --out experiments/results/efficacy/demo-select-seed0.json
+    python experiments/efficacy/select_hparams.py --checkpoint runs/R/pretrain --dataset F.hdf5 --teacher-queries 100 --n-query 50 \
         --teacher-seed 0 --folds 3 --n-adapt 300 --out select.json      # PT's scripted teacher, as `ple-jax compare` draws it
 """
 
@@ -98,7 +98,7 @@ def main() -> None:
     doc = {"format": "ple_jax.efficacy.select/1", "users": names, "folds": a.folds, "seed": a.seed,
            "candidates": {k: dataclasses.asdict(c) for k, (c, _) in chosen.items()}, "u_values": list(U_VALUES),
            "rows": rows, "best": best, "seconds": time.time() - t0, "device": str(jax.devices()[0]),
-           "command": "python experiments/efficacy/select.py " + " ".join(sys.argv[1:])}
+           "command": "python experiments/efficacy/select_hparams.py " + " ".join(sys.argv[1:])}
     ckpt.write_json_atomic(a.out, doc)
     print("best:", best)
 
