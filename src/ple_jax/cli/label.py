@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import os
+import socket
 import time
 from pathlib import Path
 from typing import Literal
@@ -116,8 +118,6 @@ def _read_instructions(path: Path | None) -> str | None:
 
 
 def _experimenter_token() -> str:
-    import os
-
     from ple_jax.label.access import new_token
 
     return os.environ.get(TOKEN_ENV) or new_token()
@@ -139,7 +139,7 @@ def run_label(c: Label) -> None:
     token = _experimenter_token() if c.auth == "tokens" else None
     app = create_app(store, backend, Access(c.auth, token, tuple(c.allowed_hosts)), instructions)
     server = LabelServer(app, c.host, c.port)
-    base = server.url if c.host not in ("0.0.0.0", "::") else f"http://{__import__('socket').gethostname()}:{server.port}"
+    base = server.url if c.host not in ("0.0.0.0", "::") else f"http://{socket.gethostname()}:{server.port}"  # links for other machines
     if not is_loopback(c.host):
         print(f"warning: listening on {c.host}, reachable from other machines (plain HTTP: use it on a trusted network)")
     links = add_participants(store, backend, c.participants, c.reissue)
@@ -147,9 +147,8 @@ def run_label(c: Label) -> None:
     for n, t in links.items():
         print(f"participant {n}: " + (new[n] if t is not None else "has a link already (pass --reissue for a new one; the old one stops working)"))
     if c.links is not None and new:
-        import os
-
         fd = os.open(c.links, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
+        os.fchmod(fd, 0o600)  # an existing file too: the links are the participants' passwords
         with os.fdopen(fd, "a") as f:
             f.writelines(f"{n}\t{link}\n" for n, link in new.items())
         print(f"{len(new)} links appended to {c.links}")
@@ -159,8 +158,6 @@ def run_label(c: Label) -> None:
     print(f"{backend.task}: {backend.lengths.shape[0]} episodes, segments of {backend.segment_length} steps (planner horizon "
           f"{backend.horizon}), {c.pairs} pairs per person; labels in {c.db}")
     if token is not None:
-        import os
-
         given = "from $" + TOKEN_ENV if os.environ.get(TOKEN_ENV) else "new at this start"
         print(f"experimenter page (participants, links, results, exports; token {given}): {base}/experimenter#token={token}")
         print("participants open the link made for them; add people on the experimenter page or with --participants", flush=True)
@@ -230,8 +227,6 @@ def run_label_simulate(c: LabelSimulate) -> None:
         url, task, horizon = server.url, backend.task, backend.horizon
         obs, lengths = backend.obs, backend.lengths
     else:
-        import os
-
         url, token = c.url, os.environ.get(TOKEN_ENV)
         info = HttpClient(url).ok("GET", "/api/info")
         require(info.get("auth", "none") == "none" or token, f"{url} runs with tokens: set {TOKEN_ENV} to its experimenter token")
