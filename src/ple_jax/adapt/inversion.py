@@ -19,15 +19,15 @@ space 'simplex': z = softmax(a) · anchors, a ∈ R^M free, anchors [M, d_e] the
 
 Many users in one compiled call. A user's result does not depend on who else is in the batch:
 its prior draw and every minibatch, k and ε come from `fold_in(key, user_id)` (one
-`jax.random.bits` draw per row and step, `ple_jax.adapt.rng`: far faster to compile), and Adam is
+`jax.random.bits` draw per row and step, `ple_jax.rng`: far faster to compile), and Adam is
 elementwise, so adapting user i alone or among 63 others gives the same z up to float rounding
 (tests/test_adapt.py). `make_adapt` is the factory; `adapt_users` is the host loop with a progress
 bar, user chunks sized to a memory budget (`ple_jax.parallel.memory`) and optional sharding over a
 device mesh (`ple_jax.parallel.sharding`).
 
 Rows: a "row" is one independent inversion with its own hyper-parameters `RowHyper` (seed, lr,
-prior), all traced: `adapt_users` fills them from the config (seed 0), sweeps
-(`ple_jax.parallel.sweep`) from a grid, so users × grid points run as rows of the same compiled
+prior, β), all traced: `adapt_users` fills them from the config (seed 0), sweeps
+(`ple_jax.adapt.sweep`) and cross-validation (`ple_jax.adapt.select`) from a grid, so users × grid points run as rows of the same compiled
 program a plain run uses. A row's key is fold_in(seed_key(key, seed), user_id), where seed_key(key, 0)
 = key and seed_key(key, s) = fold_in(key, s): a row with seed s equals a plain run with key
 fold_in(key, s), its own lr and prior.

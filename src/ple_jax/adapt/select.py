@@ -107,7 +107,7 @@ def cross_validate(adapter: Adapter, params: Params, diffused: Array, pairs: Win
                    anchors: Array | None = None, fold_seed: int = 0, progress: bool = False, **adapt_kwargs) -> CVResult:
     """Adapt on all but one fold of each user's decided pairs, for every grid point, and score the held-out fold.
 
-    grid: {'seed' | 'lr' | 'prior' | 'beta': [G]} (ple_jax.parallel.sweep's adapt axes; empty: the config alone).
+    grid: {'seed' | 'lr' | 'prior' | 'beta': [G]} (ROW_AXES, the adapt sweep's axes; empty: the config alone).
     Rows are (fold, grid point, user), one adapt_users call; scoring uses `key`'s fold_in(·, 1) draws for all rows.
     """
     cfg = adapter.cfg
