@@ -193,3 +193,28 @@ def test_huge_ids_look_alike_names_repeated_keys_and_long_chunked_bodies_are_ref
     status, doc = send(server, "POST", "/api/users/alice/labels", headers=json_type, chunks=[small[:10], small[10:]])
     assert status == 200 and doc["labelled"] == 1
     assert store.labelled_pairs(store.user_id("alice"))["label"].tolist() == [0.5]
+
+
+def test_a_database_from_before_links_opens_in_place_and_its_people_get_links(make_server, backend, tmp_path):
+    """A schema-1 database (no tokens, no segment length) keeps its labels; its people get links."""
+    import sqlite3
+
+    from ple_jax.label.server import add_participants, create_app
+    from ple_jax.label.store import LabelStore
+
+    store = LabelStore(tmp_path / "v1.sqlite")
+    create_app(store, backend)
+    uid, _ = store.ensure_user("old", backend.make_pairs, backend.cfg.pairs, backend.horizon)
+    store.add_choice(uid, store.next_pair(uid)["id"], "left")
+    store.close()
+    with sqlite3.connect(tmp_path / "v1.sqlite") as c:  # what schema 1 had
+        c.executescript("DROP TABLE tokens; DROP TABLE undone; DROP TABLE instructions_read; "
+                        "DELETE FROM meta WHERE key = 'segment_length'; UPDATE meta SET value = '1' WHERE key = 'schema';")
+    store = LabelStore(tmp_path / "v1.sqlite")
+    assert store.meta()["schema"] == "2" and store.counts()["tokens"] == 0
+    create_app(store, backend)
+    assert store.segment_length == backend.horizon
+    token = add_participants(store, backend, ["old"])["old"]
+    assert store.user_for_token(hashlib.sha256(token.encode()).hexdigest()) == (uid, "old")
+    assert store.labelled_pairs(uid)["label"].tolist() == [1.0]
+    store.close()

@@ -10,10 +10,14 @@ Without Chromium the test skips with the install line, except under CI (env CI s
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import time
 
 import pytest
+
+from ple_jax.label.simulate import HttpClient
 
 CHROMIUM = os.environ.get("PLE_JAX_CHROMIUM", "/usr/bin/chromium")
 CHROMEDRIVER = os.environ.get("PLE_JAX_CHROMEDRIVER", "/usr/bin/chromedriver")
@@ -31,7 +35,12 @@ def _missing() -> str | None:
 
 
 @pytest.fixture(scope="module")
-def browser():
+def downloads(tmp_path_factory):
+    return tmp_path_factory.mktemp("downloads")
+
+
+@pytest.fixture(scope="module")
+def browser(downloads):
     reason = _missing()
     if reason:
         if os.environ.get("CI"):
@@ -45,6 +54,7 @@ def browser():
     opts.binary_location = CHROMIUM
     for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--window-size=1200,1800"):
         opts.add_argument(a)
+    opts.add_experimental_option("prefs", {"download.default_directory": str(downloads), "download.prompt_for_download": False})
     driver = webdriver.Chrome(options=opts, service=Service(CHROMEDRIVER))
     driver.set_script_timeout(30)
     yield driver
@@ -91,7 +101,7 @@ def frames_seen(d, canvas: str = "left", n: int = 30) -> set[str]:
 INSTRUCTIONS = "Welcome to the study.\n\nPick the motion you prefer; press the middle button when you cannot tell."
 
 
-def test_label_adapt_and_survey_in_chromium(browser, make_server, backend):
+def test_label_adapt_and_survey_in_chromium(browser, make_server, backend, downloads):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
 
@@ -106,7 +116,7 @@ def test_label_adapt_and_survey_in_chromium(browser, make_server, backend):
     assert "pointmass" in d.find_element(By.ID, "info").text
     d.find_element(By.ID, "instructions-done").click()
     wait_for(d, lambda d: pair_drawn(d, backend.segment_length), 30, "first pair drawn")
-    assert store.instructions_read(store.user_id("grace"), __import__("hashlib").sha256(INSTRUCTIONS.encode()).hexdigest())
+    assert store.instructions_read(store.user_id("grace"), hashlib.sha256(INSTRUCTIONS.encode()).hexdigest())
     # the pair is drawn and moves: ink on both canvases, the frame index advances
     for side in ("left", "right"):
         assert d.execute_script(INK, d.find_element(By.ID, side)) > 50
@@ -182,6 +192,23 @@ def test_label_adapt_and_survey_in_chromium(browser, make_server, backend):
     wait_for(d, lambda d: "grace" in d.find_element(By.ID, "results").text, 30, "results table")
     assert "grace" in d.find_element(By.ID, "participants").text and "4 / " in d.find_element(By.ID, "participants").text
     wait_for(d, lambda d: d.execute_script("return document.getElementById('plot').naturalWidth") > 100, 30, "plot")
+    # a new participant's link, made on the page, signs that person in
+    d.find_element(By.ID, "new-name").send_keys("henry")
+    d.find_element(By.ID, "create").click()
+    wait_for(d, lambda d: "henry: http" in d.find_element(By.ID, "new-link").text, 20, "henry's link")
+    henrys = d.find_element(By.ID, "new-link").text.split(": ", 1)[1]
+    assert HttpClient(server.url, token=henrys.split("#token=")[1]).ok("GET", "/api/me")["user"] == "henry"
+    wait_for(d, lambda d: "henry" in d.find_element(By.ID, "participants").text, 20, "henry listed")
+    # adapt on grace's behalf
+    row = next(r for r in d.find_elements(By.CSS_SELECTOR, "#participants tbody tr") if r.text.startswith("grace"))
+    row.find_element(By.TAG_NAME, "button").click()
+    wait_for(d, lambda d: store.counts()["adaptations"] == 2 and "grace: adapted on 4 labels" in d.find_element(By.ID, "create-status").text, 120, "adapt for grace")
+    # the whole study, downloaded by the page
+    d.find_element(By.ID, "export-study").click()
+    wait_for(d, lambda d: (downloads / "study.json").is_file() and (downloads / "study.json").stat().st_size > 0, 30, "study.json")
+    study = json.loads((downloads / "study.json").read_text())
+    assert study["format"] == "ple_jax.label_study/1" and set(study["participants"]) == {"grace", "henry"}
+    assert [a["n_labels"] for a in study["participants"]["grace"]["adaptations"]] == [4, 4]
     d.execute_script("sessionStorage.clear()")
 
 
@@ -228,8 +255,6 @@ def test_a_page_of_another_origin_cannot_write_labels(browser, make_server, back
     import threading
 
     from selenium.webdriver.common.by import By
-
-    from ple_jax.label.simulate import HttpClient
 
     server, store = make_server("csrf.sqlite", auth="none")
     seen = []
