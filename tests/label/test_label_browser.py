@@ -233,6 +233,12 @@ def test_a_pair_labelled_in_another_tab_moves_the_page_on(browser, make_server, 
     wait_for(d, lambda d: d.find_element(By.ID, "progress").text == f"2 / {total}", 20, "label the next pair")
     rows = store.read("SELECT p.position, c.choice FROM choices c JOIN pairs p ON p.id = c.pair_id ORDER BY p.position")
     assert [(r["position"], r["choice"]) for r in rows] == [(0, "right"), (1, "left")]  # the other tab's label stands
+    # without a link, or with a revoked one, the page asks for the link and shows no pair
+    d.execute_script("sessionStorage.clear()")
+    for url in (server.url + "/", server.url + "/#token=" + "x" * 43):
+        d.get(url)
+        wait_for(d, lambda d: d.find_element(By.ID, "nolink").is_displayed(), 20, f"ask for the link ({url[-10:]})")
+        assert not d.find_element(By.ID, "app").is_displayed()
     d.execute_script("sessionStorage.clear()")
 
 
