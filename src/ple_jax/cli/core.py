@@ -70,7 +70,7 @@ class Sample:
 def run_pretrain(c: Pretrain) -> None:
     """Nothing is created (no run directory) unless every check of the configs and the dataset passes."""
     import jax
-    from ple_jax.data.d4rl import load_dataset
+    from ple_jax.data.sources import load_dataset
     from ple_jax.data.normalization import KINDS
     from ple_jax.pretrain import fit, make_pretrain
 
@@ -91,7 +91,7 @@ def run_adapt(c: Adapt) -> None:
     import jax.numpy as jnp
     from ple_jax.adapt import adapt_users, anchors_for, make_adapt
     from ple_jax.adapt.io import write_ple
-    from ple_jax.data.d4rl import load_dataset
+    from ple_jax.data.sources import load_dataset
     from ple_jax.data.episodes import dataset_identity
     from ple_jax.data.labels import check_labels_dataset, load_label_file, to_winner_loser, user_ids, validate_labels
     from ple_jax.parallel import user_mesh
@@ -178,7 +178,7 @@ def run_sample(c: Sample) -> None:
     import jax
     import jax.numpy as jnp
     from ple_jax.adapt.io import load_ple
-    from ple_jax.data.d4rl import load_dataset
+    from ple_jax.data.sources import load_dataset
     from ple_jax.diffusion import ple_guided_eps, sample
     from ple_jax.pretrain import load_pretrained
 

@@ -38,7 +38,7 @@ def run_diagnose(c: Diagnose) -> None:
     from ple_jax.adapt.io import load_ple
     from ple_jax.analysis.diagnose import diagnose, plot_diagnosis
     from ple_jax.checkpoint import write_json_atomic
-    from ple_jax.data.d4rl import load_dataset
+    from ple_jax.data.sources import load_dataset
     from ple_jax.data.labels import load_labels, validate_labels
     from ple_jax.pretrain import load_pretrained, prepare_data
 

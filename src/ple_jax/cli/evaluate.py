@@ -124,14 +124,13 @@ def run_evaluate(c: Evaluate) -> dict:
 
     criteria = None
     if c.people_dataset is not None:
-        from ple_jax.data.d4rl import load_d4rl
+        from ple_jax.data.sources import load_dataset
         from ple_jax.label.people import panel, people_criteria
 
-        require(Path(c.people_dataset).is_file(), f"{c.people_dataset}: dataset file not found")
         known = [q.name for q in panel(task).people]
         require(all(n in known for n in names), f"--people-dataset: users {[n for n in names if n not in known]} are not simulated "
                 f"people of {task}; known: {known}")
-        episodes = load_d4rl(c.people_dataset, horizon=horizon)[0].episodes
+        episodes = load_dataset(c.people_dataset, horizon)[0].episodes
         criteria = people_criteria(task, names, np.asarray(episodes.observations), np.asarray(episodes.lengths), horizon)
 
     pre = load_pretrained(c.checkpoint, c.step)

@@ -202,7 +202,7 @@ def run_label_simulate(c: LabelSimulate) -> None:
     require(c.dataset is not None, "--dataset is needed (the people standardise their gait features over it)")
     sim = SimulationConfig(temperature=c.temperature, n_labels=c.n_labels, survey_items=c.survey_items, tie_margin=c.tie_margin, seed=c.seed)
     require(sim.temperature >= 0 and sim.survey_items >= 0, "--temperature and --survey-items must be >= 0")
-    from ple_jax.data.d4rl import load_d4rl
+    from ple_jax.data.sources import load_dataset
 
     server = store = None
     t0 = time.time()
@@ -231,7 +231,7 @@ def run_label_simulate(c: LabelSimulate) -> None:
         info = HttpClient(url).ok("GET", "/api/info")
         require(info.get("auth", "none") == "none" or token, f"{url} runs with tokens: set {TOKEN_ENV} to its experimenter token")
         task, horizon = info["task"], info["horizon"]
-        data, _ = load_d4rl(c.dataset, horizon=horizon)
+        data, _ = load_dataset(c.dataset, horizon)
         obs, lengths = np.asarray(data.episodes.observations), np.asarray(data.episodes.lengths)
         require(c.task in ("auto", task), f"--task {c.task} but the server at {url} shows {task}")
     p = panel(task if c.task == "auto" else c.task)

@@ -89,7 +89,7 @@ def run_latent(c: Latent) -> dict:
 
     from ple_jax.analysis.latent import episode_embeddings, initial_encoder, latent_report, plot_latent, tsne_2d
     from ple_jax.checkpoint import write_json_atomic
-    from ple_jax.data.d4rl import load_d4rl
+    from ple_jax.data.sources import dataset_stem, load_dataset
     from ple_jax.data.episodes import episode_means
     from ple_jax.data.scores import normalized_score, task_name
     from ple_jax.evaluate.tasks import canonical_task, task_reference
@@ -97,14 +97,13 @@ def run_latent(c: Latent) -> dict:
 
     require(c.max_episodes >= 20, f"--max-episodes must be >= 20, got {c.max_episodes}")
     require(c.perplexity > 0 and c.neighbours >= 1 and c.min_length >= 0, "--perplexity must be > 0, --neighbours >= 1, --min-length >= 0")
-    require(Path(c.dataset).is_file(), f"{c.dataset}: dataset file not found")
-    task = canonical_task(task_name(Path(c.dataset).stem) if c.task == "auto" else c.task)
+    task = canonical_task(task_name(dataset_stem(c.dataset)) if c.task == "auto" else c.task)
     reference = task_reference(task, c.reference_random, c.reference_expert)
     require(reference is not None, f"task {task} has no score reference: pass --reference-random and --reference-expert")
     t0 = time.time()
     pre = load_pretrained(c.checkpoint, c.step)
     mcfg = pre.trainer.model_cfg
-    d4rl, report = load_d4rl(c.dataset, horizon=mcfg.horizon)
+    d4rl, report = load_dataset(c.dataset, mcfg.horizon)
     ep = d4rl.episodes
     require(ep.observations.shape[-1] == mcfg.obs_dim and ep.actions.shape[-1] == mcfg.act_dim,
             f"{c.dataset}: observation/action sizes {ep.observations.shape[-1]}/{ep.actions.shape[-1]} but the checkpoint "
@@ -127,7 +126,7 @@ def run_latent(c: Latent) -> dict:
     xy = tsne_2d(z, seed=c.seed, perplexity=c.perplexity)
     out = Path(c.out)
     out.mkdir(parents=True, exist_ok=True)
-    title = (f"{Path(c.dataset).stem}: f(τ_full) of {len(chosen)} episodes, t-SNE\n"
+    title = (f"{dataset_stem(c.dataset)}: f(τ_full) of {len(chosen)} episodes, t-SNE\n"
              f"checkpoint step {pre.step}; probe R² {numbers['z']['probe_r2']:.2f} (f at init {numbers['z_at_init']['probe_r2']:.2f})")
     plot_latent(xy, scores, out / "latent.png", title)
     doc = {
@@ -194,20 +193,20 @@ def run_steer(c: Steer) -> dict:
     from ple_jax.analysis.steer import SteerConfig, clean_pair_labels, oracle_ple, plot_steer, steer_report
     from ple_jax.adapt.io import PLE_FORMAT
     from ple_jax.checkpoint import write_json_atomic
-    from ple_jax.data.d4rl import load_d4rl
     from ple_jax.data.episodes import dataset_identity
     from ple_jax.data.labels import load_labels, save_labels, validate_labels
     from ple_jax.data.scores import task_name
+    from ple_jax.data.sources import dataset_stem, load_dataset, resolve_dataset
     from ple_jax.pretrain import load_pretrained
 
-    require(Path(c.dataset).is_file(), f"{c.dataset}: dataset file not found")
+    resolve_dataset(c.dataset)  # a missing dataset stops here, before the checkpoint loads
     require(Path(c.labels).is_file(), f"{c.labels}: labels file not found")
-    task = task_name(Path(c.dataset).stem) if c.task == "auto" else c.task
+    task = task_name(dataset_stem(c.dataset)) if c.task == "auto" else c.task
     cfg = SteerConfig(top=c.top, plans=c.plans, chain=c.chain, seed=c.seed, sample=c.sample, adapt=c.adapt, u_values=c.u_values).validate()
     t0 = time.time()
     pre = load_pretrained(c.checkpoint, c.step)
     h = pre.trainer.model_cfg.horizon
-    d4rl, _ = load_d4rl(c.dataset, horizon=h)
+    d4rl, _ = load_dataset(c.dataset, h)
     people, label_h = load_labels(c.labels)
     require(label_h == h, f"{c.labels}: labels of horizon {label_h}, the checkpoint's horizon is {h}")
     for name, lab in people.items():
@@ -221,7 +220,7 @@ def run_steer(c: Steer) -> dict:
     save_labels(out / "clean-pairs.json", clean_pair_labels(doc), h, dataset={"path": str(c.dataset), **dataset_identity(d4rl.episodes)})
     write_json_atomic(out / "oracle-ple.json", {"format": PLE_FORMAT, "checkpoint": str(c.checkpoint), "checkpoint_step": pre.step,
                                                 "source": "ple-jax steer: f(τ_full) of each person's best-rated episode", "users": oracle_ple(doc)})
-    plot_steer(doc, out / "steer.png", f"{Path(c.dataset).stem}, checkpoint step {pre.step}: {c.plans} paired plans per bar "
+    plot_steer(doc, out / "steer.png", f"{dataset_stem(c.dataset)}, checkpoint step {pre.step}: {c.plans} paired plans per bar "
                f"(oracle: f(τ_full) of each person's top / bottom {c.top} episodes; dotted: those episodes' own utility)")
     print(f"{'person':<14} " + " ".join(f"{k:>14}" for k in cfg.conditions) + f" {'reach':>14} {'PLE lift':>14}")
     for name, r in doc["people"].items():

@@ -214,9 +214,11 @@ def load_d4rl(path: str | os.PathLike, horizon: int = 1) -> tuple[D4RLData, Load
 
 
 def load_dataset(path: str | os.PathLike, horizon: int) -> tuple[D4RLData, LoadReport]:
-    """load_d4rl of the dataset a command names; a missing file is refused as "<path>: dataset file not found"."""
-    require(Path(path).is_file(), f"{path}: dataset file not found")
-    return load_d4rl(path, horizon=horizon)
+    """The dataset a command names, a path or a `d4rl:` / `minari:` / `ple:` name: ple_jax.data.sources.load_dataset
+    (a missing plain path is refused as "<path>: dataset file not found"). Imported late: sources imports this module."""
+    from ple_jax.data.sources import load_dataset as load
+
+    return load(path, horizon)
 
 
 def describe_d4rl(path: str | os.PathLike) -> dict:

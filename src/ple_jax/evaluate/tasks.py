@@ -9,7 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from ple_jax import checkpoint as ckpt
-from ple_jax.data.d4rl import D4RLData, load_dataset
+from ple_jax.data.d4rl import D4RLData
+from ple_jax.data.sources import load_dataset
 from ple_jax.data.scores import D4RL_REFERENCES, ScoreReference
 from ple_jax.errors import PleInputError, require
 

@@ -129,15 +129,15 @@ class LabelBackend:
         """baselines: {name: ple_jax.baselines Method} overriding the registry (default: get_method(name,
         sample=cfg.sample, progress=False), each method's own training config)."""
         from ple_jax.adapt import anchors_for, make_adapt
-        from ple_jax.data.d4rl import load_d4rl
+        from ple_jax.data.sources import load_dataset, resolve_dataset
         from ple_jax.pretrain import load_pretrained, prepare_data
 
         self.cfg = cfg.validate()
-        require(Path(dataset).is_file(), f"{dataset}: dataset file not found")
+        resolve_dataset(dataset)  # a missing dataset stops here, before the checkpoint loads
         self.pre = load_pretrained(checkpoint)
         mcfg = self.mcfg = self.pre.trainer.model_cfg
         self.horizon = mcfg.horizon
-        data, _ = load_d4rl(dataset, horizon=self.horizon)
+        data, _ = load_dataset(dataset, self.horizon)
         ep = self.episodes = data.episodes
         require(ep.obs_dim == mcfg.obs_dim and ep.act_dim == mcfg.act_dim,
                 f"{dataset}: observations/actions have {ep.obs_dim}/{ep.act_dim} features, the checkpoint's model has {mcfg.obs_dim}/{mcfg.act_dim}")
