@@ -50,6 +50,49 @@ def test_time_budget_stops_at_a_chunk_with_a_checkpoint_and_resumes(toy, tiny_mo
     assert steps == [10, 20, 30, 40]  # one line per chunk, none repeated by the resume
 
 
+def read_scalars(run_dir: Path, purge: bool = True) -> dict[str, list[tuple[int, float]]]:
+    """{tag: [(step, value)]} as TensorBoard reads run_dir's event files: in name order, each a sequence of TFRecords
+    (8-byte length, 4-byte CRC, an Event proto, 4-byte CRC); with `purge`, a SessionLog START at step s hides the
+    events read before it at steps >= s (TensorBoard's purge of a restarted run)."""
+    import struct
+
+    from tensorboardX.proto.event_pb2 import Event, SessionLog
+
+    out: dict[str, list[tuple[int, float]]] = {}
+    for path in sorted(run_dir.glob("events.out.tfevents.*")):
+        buf, i = path.read_bytes(), 0
+        while i < len(buf):
+            (n,) = struct.unpack("<Q", buf[i:i + 8])
+            event = Event.FromString(buf[i + 12:i + 12 + n])
+            i += 12 + n + 4
+            if purge and event.HasField("session_log") and event.session_log.status == SessionLog.START:
+                out = {tag: [(s, v) for s, v in pts if s < event.step] for tag, pts in out.items()}
+            for v in event.summary.value:
+                out.setdefault(v.tag, []).append((int(event.step), float(v.simple_value)))
+    return out
+
+
+def test_tensorboard_events_hold_the_logged_scalars_once_after_a_resume(toy, tiny_model_cfg, tiny_diffusion_cfg, tmp_path):
+    """fit writes TensorBoard events beside metrics.jsonl: the same scalars at the same steps. A run cut after step 30
+    with its checkpoint at 20 resumes from 20 and logs 30 again: metrics.jsonl drops its stale line, and the resumed
+    event file's purge marker (step 21) hides the stale event, so TensorBoard shows every step once."""
+    tr = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, CFG.replace(checkpoint_every=20))
+    key = jax.random.PRNGKey(3)
+    fit(tr, toy, key, run_dir=tmp_path, progress=False, stop_after_chunks=3)  # logs 10, 20, 30; checkpoint 20
+    assert {t for t, pts in read_scalars(tmp_path).items() if [s for s, _ in pts] == [10, 20, 30]} >= {"pretrain/loss"}
+    fit(tr, toy, key, run_dir=tmp_path, progress=False)  # resumes at 20: logs 30, 40
+    log = [json.loads(l) for l in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert [l["step"] for l in log] == [10, 20, 30, 40]
+    events = read_scalars(tmp_path)
+    assert set(events) == set(log[0]) - {"step"}  # every scalar of metrics.jsonl, nothing else
+    for tag, pts in events.items():
+        assert [s for s, _ in pts] == [10, 20, 30, 40], tag
+        np.testing.assert_allclose([v for _, v in pts], [l[tag] for l in log], rtol=1e-6, err_msg=tag)
+    raw = read_scalars(tmp_path, purge=False)["pretrain/loss"]
+    assert [s for s, _ in raw] == [10, 20, 30, 30, 40]  # both attempts' step 30 are in the files: the purge hides one
+    assert len(list(tmp_path.glob("events.out.tfevents.*"))) == 2
+
+
 def _write_legacy_copy(run: Path, out: Path) -> None:
     """Rewrite the latest checkpoint of `run` under `out` in the layout used before 2026-12-14: the Adam moments
     as parameter-shaped trees instead of vectors [P]."""

@@ -4,7 +4,7 @@
 `Pretrainer` whose `init(key)` and `train_chunk(state, data, key)` are pure and jittable: a chunk is
 `lax.scan` over `chunk_size` steps, each step's randomness is `fold_in(key, step)`, so a run resumed
 from a checkpoint replays exactly the steps an uninterrupted run would. `fit` is the host loop
-(progress bar, metrics, Orbax checkpoints, NaN stop) and is not jittable.
+(progress bar, metrics.jsonl and TensorBoard events, Orbax checkpoints, NaN stop) and is not jittable.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import numpy as np
 import optax
 from flax import struct
 from jax.flatten_util import ravel_pytree
+from tensorboardX import SummaryWriter
 from tqdm.auto import tqdm
 
 from ple_jax import checkpoint as ckpt
@@ -292,7 +293,10 @@ def fit(
 ) -> tuple[TrainState, Normalizer]:
     """Train to `cfg.n_steps`, resuming from the latest checkpoint under run_dir if there is one.
 
-    Host loop, not jittable. Writes <run_dir>/checkpoints (Orbax) and <run_dir>/metrics.jsonl.
+    Host loop, not jittable. Writes <run_dir>/checkpoints (Orbax), <run_dir>/metrics.jsonl and TensorBoard event
+    files beside it (`tensorboard --logdir <run_dir>`: the same scalars at the same steps). A run that starts at step
+    S (resumed, or fresh) drops the metrics.jsonl lines past S and opens its event file with purge_step S + 1, so
+    TensorBoard hides the events an earlier attempt logged past S and every step shows once.
     `stop_after_chunks` ends early (used by tests to simulate an interrupted run).
     `time_budget_s`: stop at the first chunk boundary after this many wall seconds (counted from the
     call), saving a checkpoint there; the same call again continues (a GPU lease, a cluster slot).
@@ -322,7 +326,6 @@ def fit(
             require(meta["normalizer"]["kind"] == normalizer_kind, f"{mngr.directory}/{step}: normalizer {meta['normalizer']['kind']!r} vs requested {normalizer_kind!r}")
             state, n = restore_state(trainer, mngr, step, meta)
             normalizer = Normalizer(n["a"], n["b"], n["quantiles"], normalizer_kind)
-            _truncate_metrics(run_dir / "metrics.jsonl", step)
     if state is None:
         state = trainer.init(jax.random.fold_in(key, 0))
     if normalizer is None:
@@ -340,7 +343,14 @@ def fit(
     chunk = trainer.train_chunk
     start = int(state.step)
     n_chunks = max(0, math.ceil((cfg.n_steps - start) / cfg.chunk_size))
-    log = open(run_dir / "metrics.jsonl", "a") if run_dir is not None else None
+    log = board = None
+    if run_dir is not None:
+        # lines and events an earlier attempt logged past `start` (after its last checkpoint) are dropped: from the
+        # file for metrics.jsonl, by TensorBoard's purge for the events (each attempt writes its own event file,
+        # named so that TensorBoard reads the attempts in order)
+        _truncate_metrics(run_dir / "metrics.jsonl", start)
+        log = open(run_dir / "metrics.jsonl", "a")
+        board = SummaryWriter(str(run_dir), purge_step=start + 1, filename_suffix=f".step{start:010d}.pid{os.getpid()}")
     bar = tqdm(total=cfg.n_steps, initial=start, disable=not progress, desc="pretrain", unit="step", dynamic_ncols=True)
     try:
         for i in range(n_chunks):
@@ -363,6 +373,9 @@ def fit(
             if log is not None:
                 log.write(json.dumps({"step": step, **metrics}) + "\n")
                 log.flush()
+                for k, v in metrics.items():
+                    board.add_scalar(k, v, step)
+                board.flush()
             out_of_time = time_budget_s is not None and time.perf_counter() - t_start > time_budget_s and step < cfg.n_steps
             if mngr is not None and (step % cfg.checkpoint_every == 0 or step >= cfg.n_steps or out_of_time):
                 ckpt.save(mngr, step, {"state": state, "normalizer": normalizer_payload(normalizer)}, meta)
@@ -374,6 +387,7 @@ def fit(
         bar.close()
         if log is not None:
             log.close()
+            board.close()
     return state, normalizer
 
 
