@@ -276,3 +276,93 @@ def test_label_and_ple_files_record_their_dataset_and_another_dataset_is_refused
     assert main(["label-export", "--db", str(tmp_path / "labels.sqlite"), "--out", str(tmp_path / "exported.json")]) == 0
     users, horizon, exported = load_label_file(tmp_path / "exported.json")
     assert list(users) == ["bob"] and horizon == 8 and exported == {"path": str(data), **identity}
+
+
+def _toml(path, text: str):
+    path.write_text(text)
+    return str(path)
+
+
+def test_config_file_sets_every_field_flags_override_it_and_the_run_dir_records_the_resolved_config(files, tmp_path, capsys):
+    """--config-file FILE.toml: top-level fields and a table per nested config; a flag beats the file. The run
+    directory's config.json holds every field as it ran, and running it again from that file (to another
+    directory) repeats the run bit for bit."""
+    from ple_jax.pretrain import load_pretrained
+
+    d = files
+    run = tmp_path / "run"
+    cfg = _toml(tmp_path / "p.toml", f"""
+dataset = "{d / 'toy.hdf5'}"
+run-dir = "{run}"
+progress = false
+[model]
+obs_dim = 4
+act_dim = 2
+horizon = 8
+dim = 16
+dim_mults = [1, 2]
+d_e = 4
+[diffusion]
+n_steps = 20
+[pretrain]
+n_steps = 20
+chunk_size = 10
+checkpoint_every = 10
+batch_size = 8
+""")
+    assert main(["pretrain", "--config-file", cfg, "--pretrain.n-steps", "10"]) == 0
+    assert load_pretrained(run).step == 10  # the flag, not the file's 20
+    doc = json.loads((run / "config.json").read_text())
+    assert doc["ple-jax"]["command"] == "pretrain" and doc["pretrain"]["n_steps"] == 10 and doc["pretrain"]["batch_size"] == 8
+    assert doc["model"]["dim_mults"] == [1, 2] and doc["dataset"] == str(d / "toy.hdf5") and doc["progress"] is False
+    assert doc["diffusion"]["p_drop"] == 0.25  # fields the file leaves out: their defaults, written down too
+    assert main(["pretrain", "--config-file", str(run / "config.json"), "--run-dir", str(tmp_path / "again")]) == 0
+    for a, b in zip(jax_leaves(load_pretrained(run).params), jax_leaves(load_pretrained(tmp_path / "again").params)):
+        np.testing.assert_array_equal(a, b)
+    assert json.loads((tmp_path / "again" / "config.json").read_text())["run_dir"] == str(tmp_path / "again")
+
+    # a nested subcommand's file holds that subcommand's fields
+    capsys.readouterr()
+    assert main(["data", "info", "--config-file", _toml(tmp_path / "i.toml", f'path = "{d / "toy.hdf5"}"\n')]) == 0
+    assert json.loads(capsys.readouterr().out)["num_episodes"] == 12
+
+    # bad files: one line naming the file and the field, nothing made
+    new = tmp_path / "never"
+    base = f'dataset = "{d / "toy.hdf5"}"\nrun_dir = "{new}"\n'
+    bad(capsys, ["pretrain", "--config-file", _toml(tmp_path / "u.toml", base + "[model]\nobs_dims = 4\n")],
+        r"u\.toml: unknown field\(s\) model\.obs_dims \(fields of model: obs_dim, act_dim")
+    bad(capsys, ["pretrain", "--config-file", _toml(tmp_path / "t.toml", base + "seed = 'zero'\n")], r"t\.toml: seed: expected int, got 'zero'")
+    bad(capsys, ["pretrain", "--config-file", _toml(tmp_path / "l.toml", base + "[model]\nvariant = 'both'\n")],
+        r"l\.toml: model\.variant: must be one of states\|joint, got 'both'")
+    bad(capsys, ["pretrain", "--config-file", _toml(tmp_path / "s.toml", base + "[model\n")], r"s\.toml: not valid TOML")
+    bad(capsys, ["pretrain", "--config-file", str(tmp_path / "none.toml")], r"none\.toml: config file not found")
+    bad(capsys, ["adapt", "--config-file", str(run / "config.json")], r"config\.json: a config of `ple-jax pretrain`, not of `ple-jax adapt`")
+    bad(capsys, ["data", "--config-file", str(tmp_path / "i.toml")], r"--config-file needs the subcommand it configures: one of build \| info")
+    bad(capsys, ["pretrain", "--config-file", _toml(tmp_path / "n.toml", base + "normalizer = 'cfd'\n" + MODEL_TOML + PRE_TOML)],
+        r"normalizer.* must be one of")
+    assert not new.exists()
+
+
+MODEL_TOML = "[model]\nobs_dim = 4\nact_dim = 2\nhorizon = 8\ndim = 16\ndim_mults = [1, 2]\nd_e = 4\n"
+PRE_TOML = "[diffusion]\nn_steps = 20\n[pretrain]\nn_steps = 20\nchunk_size = 10\ncheckpoint_every = 10\nbatch_size = 8\n"
+
+
+def jax_leaves(tree):
+    import jax
+
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+
+
+def test_a_command_with_an_out_folder_records_its_resolved_config_there(scored_toy, tmp_path, capsys):
+    """diagnose --out DIR: DIR/config.json holds the fields as they ran (the file's and the flags'); a refused run
+    writes none; a command whose --out is one file writes no config beside it."""
+    data, run, _ = scored_toy
+    cfg = _toml(tmp_path / "d.toml", f'checkpoint = "{run}"\ndataset = "{data}"\n[config]\nsegments = 8\nbuckets = 2\n')
+    assert main(["diagnose", "--config-file", cfg, "--out", str(tmp_path / "diag"), "--config.buckets", "1"]) == 0
+    doc = json.loads((tmp_path / "diag" / "config.json").read_text())
+    assert doc["ple-jax"]["command"] == "diagnose" and doc["config"]["segments"] == 8 and doc["config"]["buckets"] == 1
+    assert doc["out"] == str(tmp_path / "diag") and doc["labels"] is None
+    assert json.loads((tmp_path / "diag" / "diagnose.json").read_text())["use_of_z"]  # the command's own output beside it
+    (tmp_path / "refused").mkdir()
+    bad(capsys, ["diagnose", "--config-file", cfg, "--out", str(tmp_path / "refused"), "--config.segments", "1"], r"segments must be >= 2")
+    assert list((tmp_path / "refused").iterdir()) == []
