@@ -366,3 +366,14 @@ def test_a_command_with_an_out_folder_records_its_resolved_config_there(scored_t
     (tmp_path / "refused").mkdir()
     bad(capsys, ["diagnose", "--config-file", cfg, "--out", str(tmp_path / "refused"), "--config.segments", "1"], r"segments must be >= 2")
     assert list((tmp_path / "refused").iterdir()) == []
+
+
+def test_output_folders_are_the_run_dir_out_and_out_dir_fields_or_those_a_type_names(tmp_path):
+    """qd train's --run is its output folder (OUTPUT_FIELDS); qd export's --run is an input and its --out a file."""
+    from ple_jax.cli import output_dirs
+    from ple_jax.cli.qd import Export, Train
+
+    (tmp_path / "run").mkdir()
+    (tmp_path / "f.hdf5").write_bytes(b"")
+    assert output_dirs(Train(run=tmp_path / "run")) == [tmp_path / "run"]
+    assert output_dirs(Export(run=tmp_path / "run", out=tmp_path / "f.hdf5")) == []

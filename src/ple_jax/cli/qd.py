@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from typing import Annotated, Union
+from typing import Annotated, ClassVar, Union
 
 import tyro
 
@@ -22,6 +22,7 @@ from ple_jax.qd.map_elites import QDConfig
 class Train:
     """Run (or resume) MAP-Elites; writes <run>/checkpoints, metrics.jsonl, coverage.png, summary.json."""
 
+    OUTPUT_FIELDS: ClassVar[tuple[str, ...]] = ("run",)  # --run is this command's output folder (export's is an input)
     run: Path
     qd: QDConfig = QDConfig()
     max_minutes: float | None = None
