@@ -377,3 +377,37 @@ def test_output_folders_are_the_run_dir_out_and_out_dir_fields_or_those_a_type_n
     (tmp_path / "f.hdf5").write_bytes(b"")
     assert output_dirs(Train(run=tmp_path / "run")) == [tmp_path / "run"]
     assert output_dirs(Export(run=tmp_path / "run", out=tmp_path / "f.hdf5")) == []
+
+
+def test_pretrain_takes_model_sizes_from_the_dataset_and_a_run_dir_resumes_from_itself(files, tmp_path, capsys):
+    """Without --model.obs-dim/--model.act-dim the sizes are the dataset's; `ple-jax pretrain --run-dir R` alone
+    continues R with its stored config, dataset and seed, to the same parameters as an uninterrupted run."""
+    import shutil
+
+    from ple_jax.pretrain import load_pretrained
+
+    data = tmp_path / "toy.hdf5"
+    shutil.copy(files / "toy.hdf5", data)
+    no_sizes = [a for i, a in enumerate(MODEL) if not (a in ("--model.obs-dim", "--model.act-dim") or MODEL[i - 1] in ("--model.obs-dim", "--model.act-dim"))]
+    assert len(no_sizes) == len(MODEL) - 4
+    run = tmp_path / "run"
+    assert main(["pretrain", "--dataset", str(data), "--run-dir", str(run), *no_sizes, *PRE, "--max-minutes", "1e-9", "--no-progress"]) == 0
+    cut = load_pretrained(run)
+    assert cut.step == 10 and (cut.trainer.model_cfg.obs_dim, cut.trainer.model_cfg.act_dim) == (4, 2)  # the dataset's, not 17 / 6
+    assert cut.meta["run"] == {"dataset": str(data), "dataset_path": str(data.absolute()), "seed": 0}
+    assert main(["pretrain", "--run-dir", str(run)]) == 0  # no other flag: the run's own config and dataset
+    resumed = load_pretrained(run)
+    assert resumed.step == 20 and resumed.trainer.model_cfg == load_pretrained(files / "run").trainer.model_cfg
+    for a, b in zip(jax_leaves(resumed.state), jax_leaves(load_pretrained(files / "run").state)):
+        np.testing.assert_array_equal(a, b)  # = the fixture's uninterrupted run of the same config
+    doc = json.loads((run / "config.json").read_text())  # the resolved config of the resumed call
+    assert doc["dataset"] == str(data.absolute()) and doc["model"]["obs_dim"] == 4 and doc["pretrain"]["batch_size"] == 8
+    capsys.readouterr()  # the resumed call's progress bar
+
+    bad(capsys, ["pretrain", "--run-dir", str(tmp_path / "empty")], r"--dataset is needed: .*empty has no checkpoint to continue from")
+    assert not (tmp_path / "empty").exists()
+    bad(capsys, ["pretrain", "--run-dir", str(run), "--seed", "1"], r"run was started with --seed 0; a resumed run keeps its seed, got --seed 1")
+    bad(capsys, ["pretrain", "--run-dir", str(run), "--model.d-e", "8"], r"another config \(d_e: checkpoint 4 vs requested 8\)")
+    data.unlink()
+    bad(capsys, ["pretrain", "--run-dir", str(run)], rf"run: the run's dataset '{data}' \(recorded in its checkpoint\) is not found; pass --dataset")
+    assert load_pretrained(run).step == 20

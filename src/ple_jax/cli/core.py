@@ -12,16 +12,23 @@ from pathlib import Path
 import numpy as np
 
 from ple_jax.config import AdaptConfig, DiffusionConfig, ModelConfig, PretrainConfig, SampleConfig, to_dict
-from ple_jax.errors import require
+from ple_jax.errors import PleInputError, require
 
 
 @dataclasses.dataclass(frozen=True)
 class Pretrain:
-    """Pretrain a PLE planner on a D4RL-layout HDF5 dataset (resumes when run_dir has checkpoints)."""
+    """Pretrain a PLE planner on a D4RL-layout dataset; a run dir with checkpoints resumes (`--run-dir R` alone: with its own config and dataset).
 
-    dataset: Path
+    Defaults not given on the command line or in --config-file come from the inputs (derived_defaults): for a new
+    run, model.obs_dim and model.act_dim are the dataset's; when --run-dir holds checkpoints, the dataset, model,
+    diffusion, pretrain, normalizer and seed are the run's own (a different one given is refused, except a new
+    --pretrain.n-steps)."""
+
     run_dir: Path
+    dataset: Path | None = None
+    """a path or a d4rl:/minari:/ple: name; default: the run's own when --run-dir holds checkpoints"""
     model: ModelConfig = ModelConfig()
+    """the planner; obs_dim and act_dim default to the dataset's (the run's own when resuming)"""
     diffusion: DiffusionConfig = DiffusionConfig()
     pretrain: PretrainConfig = PretrainConfig()
     normalizer: str = "cdf"
@@ -29,6 +36,35 @@ class Pretrain:
     max_minutes: float | None = None
     """stop at the next chunk after this much wall time, with a checkpoint; rerun to continue"""
     progress: bool = True
+
+    def derived_defaults(self) -> dict:
+        """Defaults read from the inputs, under the command line and the config file (ple_jax.cli's second parse):
+        the stored run's config and dataset when run_dir holds checkpoints, else the dataset's model sizes."""
+        from ple_jax.data.sources import dataset_dims
+        from ple_jax.pretrain import run_meta
+
+        meta = run_meta(self.run_dir)
+        if meta is not None:
+            out = {part: meta[part] for part in ("model", "diffusion", "pretrain") if isinstance(meta.get(part), dict)}
+            out["normalizer"] = meta.get("normalizer", {}).get("kind", self.normalizer)
+            run = meta.get("run") or {}
+            if isinstance(run.get("seed"), int):
+                out["seed"] = run["seed"]
+            dataset = _stored_dataset(meta)
+            if dataset is not None:
+                out["dataset"] = dataset
+            return out
+        dims = dataset_dims(self.dataset) if self.dataset is not None else None
+        return {} if dims is None else {"model": {"obs_dim": dims[0], "act_dim": dims[1]}}
+
+
+def _stored_dataset(meta: dict) -> str | None:
+    """The dataset a run's checkpoint meta records as an existing file: the absolute path `ple-jax pretrain` stores
+    (run.dataset_path), else (runs from before it did) the dataset name fit recorded, when it is a file from here."""
+    for p in ((meta.get("run") or {}).get("dataset_path"), (meta.get("dataset") or {}).get("name")):
+        if isinstance(p, str) and Path(p).exists():
+            return p
+    return None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,19 +106,32 @@ class Sample:
 def run_pretrain(c: Pretrain) -> None:
     """Nothing is created (no run directory) unless every check of the configs and the dataset passes."""
     import jax
-    from ple_jax.data.sources import load_dataset
+    from ple_jax.data.sources import load_dataset, resolve_dataset
     from ple_jax.data.normalization import KINDS
-    from ple_jax.pretrain import fit, make_pretrain
+    from ple_jax.pretrain import fit, make_pretrain, run_meta
 
+    meta = run_meta(c.run_dir)
+    was = None if meta is None else ((meta.get("run") or {}).get("dataset_path") or (meta.get("dataset") or {}).get("name"))
+    if c.dataset is None:  # derived_defaults found no dataset
+        require(meta is not None, f"--dataset is needed: {c.run_dir} has no checkpoint to continue from")
+        raise PleInputError(f"{c.run_dir}: the run's dataset {was!r} (recorded in its checkpoint) is not found; pass --dataset"
+                            if was else f"{c.run_dir}: its checkpoint records no dataset; pass --dataset")
+    stored_seed = None if meta is None else (meta.get("run") or {}).get("seed")
+    require(stored_seed is None or stored_seed == c.seed, f"{c.run_dir}: the run was started with --seed {stored_seed}; a resumed run keeps its seed, got --seed {c.seed}")
     trainer = make_pretrain(c.model, c.diffusion, c.pretrain)  # validates the configs first
     require(c.normalizer in KINDS, f"--normalizer must be one of {'|'.join(KINDS)}, got {c.normalizer!r}")
     require(c.max_minutes is None or c.max_minutes > 0, f"--max-minutes must be > 0, got {c.max_minutes}")
+    path = resolve_dataset(c.dataset)
     d4rl, report = load_dataset(c.dataset, c.model.horizon)
     episodes = d4rl.episodes
     print(f"{c.dataset}: {episodes.num_episodes} episodes ({report.num_short} shorter than horizon {c.model.horizon}, skipped)")
     budget = None if c.max_minutes is None else 60.0 * c.max_minutes
+    # fit records the dataset's name and, resuming, refuses another: the run's own name when this is its file
+    same = was is not None and Path(was).resolve() == path.resolve()
+    name = meta["dataset"]["name"] if same else str(c.dataset)
+    run_info = {"dataset": str(c.dataset), "dataset_path": str(path.absolute()), "seed": c.seed}
     state, _ = fit(trainer, episodes, jax.random.PRNGKey(c.seed), run_dir=c.run_dir, normalizer_kind=c.normalizer,
-                   dataset_name=str(c.dataset), time_budget_s=budget, progress=c.progress)
+                   dataset_name=name, time_budget_s=budget, progress=c.progress, run_info=run_info)
     print(f"pretrained to step {int(state.step)} of {c.pretrain.n_steps}: {c.run_dir}/checkpoints")
 
 

@@ -10,6 +10,7 @@ from ple_jax.pretrain.train import (
     prepare_data,
     Pretrained,
     load_pretrained,
+    run_meta,
 )
 
-__all__ = ["DivergedError", "PretrainData", "Pretrainer", "TrainState", "fit", "make_pretrain", "prepare_data", "Pretrained", "load_pretrained"]
+__all__ = ["DivergedError", "PretrainData", "Pretrainer", "TrainState", "fit", "make_pretrain", "prepare_data", "Pretrained", "load_pretrained", "run_meta"]

@@ -290,6 +290,7 @@ def fit(
     progress: bool = True,
     stop_after_chunks: int | None = None,
     time_budget_s: float | None = None,
+    run_info: dict | None = None,
 ) -> tuple[TrainState, Normalizer]:
     """Train to `cfg.n_steps`, resuming from the latest checkpoint under run_dir if there is one.
 
@@ -301,6 +302,8 @@ def fit(
     `time_budget_s`: stop at the first chunk boundary after this many wall seconds (counted from the
     call), saving a checkpoint there; the same call again continues (a GPU lease, a cluster slot).
     A refused call creates nothing: run_dir is made only once every check has passed.
+    `run_info` (JSON data: `ple-jax pretrain` gives its dataset's path and its seed) is stored in every
+    checkpoint's meta under "run", so that the run can be continued from its directory alone (run_meta).
     """
     t_start = time.perf_counter()
     require(time_budget_s is None or time_budget_s > 0, f"time budget must be > 0 seconds, got {time_budget_s}")
@@ -337,6 +340,8 @@ def fit(
         cal = lambda p: {**p, "encoder": calibrate_encoder(p["encoder"], means)}
         state = state.replace(params=cal(state.params), ema_params=cal(state.ema_params))
     meta = trainer.meta(facts, normalizer)
+    if run_info is not None:
+        meta["run"] = run_info
     if run_dir is not None and mngr is None:  # a fresh run: its directory appears now, after the checks
         mngr = ckpt.manager(run_dir / "checkpoints")
     train_key = jax.random.fold_in(key, 1)
@@ -389,6 +394,16 @@ def fit(
             log.close()
             board.close()
     return state, normalizer
+
+
+def run_meta(run_dir: str | Path) -> dict | None:
+    """The meta of the latest checkpoint under <run_dir>/checkpoints (configs, dataset facts, normaliser kind and
+    fit's run_info), or None when there is none; reads only."""
+    ck = Path(run_dir) / "checkpoints"
+    if not ck.is_dir():
+        return None
+    mngr = ckpt.manager(ck, create=False)
+    return None if mngr.latest_step() is None else ckpt.read_meta(mngr)[1]
 
 
 @dataclasses.dataclass(frozen=True)
