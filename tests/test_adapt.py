@@ -100,38 +100,52 @@ def test_bad_adapt_config(bad):
         CFG.replace(**bad).validate()
 
 
-def test_toy_pretraining_recovers_planted_preference(tiny_model_cfg, tiny_diffusion_cfg):
-    """Two styles of episodes (heading +x or −x); a user who prefers style j gets plans heading j."""
-    ep, style = style_episodes(64, 48, 2, seed=0)
+@pytest.fixture(scope="module")
+def four_styles(tiny_model_cfg, tiny_diffusion_cfg):
+    """A toy planner pretrained on four headings (+x, +y, −x, −y; style = episode % 4), shared by the two
+    known-answer tests below (one pretraining, compiled once)."""
+    ep, style = style_episodes(96, 40, 4, seed=2)
     tr = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, PretrainConfig(n_steps=1200, chunk_size=100, checkpoint_every=1200, batch_size=64, lr=1e-3, ema_start=10**9))
     state, norm = fit(tr, ep, jax.random.PRNGKey(0), progress=False)
-    data = prepare_data(ep, tiny_model_cfg, norm)
+    return tr, state, norm, prepare_data(ep, tiny_model_cfg, norm), ep, style
+
+
+def _plan_dx_dy(tr, params, norm, z_w, z_l, cfg=SampleConfig(n_steps=10, u=0.02, v=1.0), b=32):
+    """Planned displacement (dx, dy) [b] from the origin under the PLE guidance with (z_w, z_l) [1, d_e]."""
+    obs_norm = norm.slice(0, 4)
+    x_cond = obs_norm.normalize(jnp.zeros((b, 4)))
+    plan = jax.jit(lambda zw, zl: sample(ple_guided_eps(tr.planner, params, zw, zl, cfg.u, cfg.v), tr.schedule, cfg, jax.random.PRNGKey(5), x_cond, 8, 4))(
+        jnp.repeat(z_w, b, 0), jnp.repeat(z_l, b, 0))
+    plan = obs_norm.unnormalize(plan)
+    return np.asarray(plan[:, -1, 0] - plan[:, 0, 0]), np.asarray(plan[:, -1, 1] - plan[:, 0, 1])
+
+
+def test_toy_pretraining_recovers_planted_preference(four_styles):
+    """The paper's inversion: a user who prefers +x (style 0) over −x (style 2) gets plans heading +x, and the
+    reverse user −x, while the unadapted planner mixes the headings."""
+    tr, state, norm, data, ep, style = four_styles
     rng = np.random.default_rng(1)
     lens = np.asarray(ep.lengths)
     labs = []
-    for pref in (0, 1):
+    for pref, other in ((0, 2), (2, 0)):
         e1 = rng.choice(np.flatnonzero(style == pref), 20)
-        e2 = rng.choice(np.flatnonzero(style != pref), 20)
+        e2 = rng.choice(np.flatnonzero(style == other), 20)
         s1, s2 = rng.integers(0, lens[e1] - 7), rng.integers(0, lens[e2] - 7)
         lab = rng.integers(0, 2, 20).astype(np.float32)  # winner shown first or second at random
         first = lambda a, b: np.where(lab == 1, a, b)
         labs.append(PreferenceLabels(*(jnp.asarray(x) for x in (first(e1, e2), first(s1, s2), first(e2, e1), first(s2, s1))), label=jnp.asarray(lab)))
     ad = make_adapt(AdaptConfig(n_steps=300, chunk_size=100, batch_size=16, lr=2e-2), tr.planner, tr.schedule)
     z, _ = adapt_users(ad, state.params, data.diffused, to_winner_loser(labs), jnp.arange(2), jax.random.PRNGKey(3), progress=False)
-    obs_norm = norm.slice(0, 4)
-    b = 32
-    x_cond = obs_norm.normalize(jnp.zeros((b, 4)))
+    dx0, _ = _plan_dx_dy(tr, state.params, norm, z.z_w[0:1], z.z_l[0:1])
+    dx1, _ = _plan_dx_dy(tr, state.params, norm, z.z_w[1:2], z.z_l[1:2])
+    assert (dx0 > 0).mean() > 0.8, dx0  # style 0 heads +x
+    assert (dx1 < 0).mean() > 0.8, dx1  # style 2 heads −x
     cfg = SampleConfig(n_steps=10, u=0.02, v=1.0)
-    run = jax.jit(lambda zw, zl: sample(ple_guided_eps(tr.planner, state.params, zw, zl, cfg.u, cfg.v), tr.schedule, cfg, jax.random.PRNGKey(5), x_cond, 8, 4))
-    dx = []
-    for i in (0, 1):
-        plan = obs_norm.unnormalize(run(jnp.repeat(z.z_w[i : i + 1], b, 0), jnp.repeat(z.z_l[i : i + 1], b, 0)))
-        dx.append(np.asarray(plan[:, -1, 0] - plan[:, 0, 0]))
-    assert (dx[0] > 0).mean() > 0.8, dx[0]  # style 0 heads +x
-    assert (dx[1] < 0).mean() > 0.8, dx[1]  # style 1 heads −x
+    obs_norm = norm.slice(0, 4)
+    x_cond = obs_norm.normalize(jnp.zeros((32, 4)))
     null = obs_norm.unnormalize(jax.jit(lambda: sample(null_eps(tr.planner, state.params, 4), tr.schedule, cfg, jax.random.PRNGKey(5), x_cond, 8, 4))())
     frac = float((np.asarray(null[:, -1, 0] - null[:, 0, 0]) > 0).mean())
-    assert 0.1 < frac < 0.9  # the unadapted planner mixes both styles
+    assert 0.1 < frac < 0.9  # the unadapted planner mixes the headings
 
 
 # ----- the extension: contrastive objective, simplex space, label-mean baseline --------------------------------
@@ -220,15 +234,12 @@ def test_label_mean_ple_is_the_mean_embedding_of_winner_and_loser_episodes():
     np.testing.assert_allclose(z_l[0], (anchors[3] + anchors[1]) / 2)
 
 
-def test_contrastive_simplex_finds_the_preferred_style_among_mixed_winners(tiny_model_cfg, tiny_diffusion_cfg):
+def test_contrastive_simplex_finds_the_preferred_style_among_mixed_winners(four_styles):
     """Four headings (+x, +y, −x, −y); the user's utility is v_x, labels on random pairs of segments: its winners mix
     +x with ±y (whatever beat a −x segment). The contrastive inversion on the simplex must still plan +x."""
     from ple_jax.adapt import dataset_anchors
 
-    ep, style = style_episodes(96, 40, 4, seed=2)
-    tr = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, PretrainConfig(n_steps=1200, chunk_size=100, checkpoint_every=1200, batch_size=64, lr=1e-3, ema_start=10**9))
-    state, norm = fit(tr, ep, jax.random.PRNGKey(0), progress=False)
-    data = prepare_data(ep, tiny_model_cfg, norm)
+    tr, state, norm, data, ep, style = four_styles
     rng = np.random.default_rng(4)
     lens = np.asarray(ep.lengths)
     e1, e2 = rng.integers(0, 96, (2, 60))
@@ -245,12 +256,5 @@ def test_contrastive_simplex_finds_the_preferred_style_among_mixed_winners(tiny_
     z, _ = adapt_users(ad, state.params, data.diffused, pairs, jnp.arange(1), jax.random.PRNGKey(3), progress=False, anchors=anchors)
     mass = np.asarray(jax.nn.softmax(z.a_w[0]))
     assert mass[style == 0].sum() > 0.9, [mass[style == g].sum() for g in range(4)]  # z_w on the +x episodes' embeddings
-    obs_norm = norm.slice(0, 4)
-    b = 32
-    x_cond = obs_norm.normalize(jnp.zeros((b, 4)))
-    cfg = SampleConfig(n_steps=10, u=0.02, v=1.0)
-    plan = jax.jit(lambda zw, zl: sample(ple_guided_eps(tr.planner, state.params, zw, zl, cfg.u, cfg.v), tr.schedule, cfg, jax.random.PRNGKey(5), x_cond, 8, 4))(
-        jnp.repeat(z.z_w, b, 0), jnp.repeat(z.z_l, b, 0))
-    plan = obs_norm.unnormalize(plan)
-    dx, dy = np.asarray(plan[:, -1, 0] - plan[:, 0, 0]), np.asarray(plan[:, -1, 1] - plan[:, 0, 1])
+    dx, dy = _plan_dx_dy(tr, state.params, norm, z.z_w, z.z_l)
     assert ((dx > 0) & (np.abs(dx) > np.abs(dy))).mean() > 0.8, (dx, dy)  # heads +x, not ±y
