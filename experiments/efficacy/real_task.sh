@@ -72,6 +72,7 @@ stage_control() {
     $PLE compare $COMMON --methods ple --teacher-seed "$s" --seed "$s" --out "$RUN/control-paper-seed$s"
     for k in contrastive paper; do
       mkdir -p "$RES/control-$k-seed$s"; cp "$RUN/control-$k-seed$s/compare.json" "$RUN/control-$k-seed$s/compare.md" "$RES/control-$k-seed$s/"
+      cp "$RUN"/control-$k-seed$s/results/*.json "$RES/control-$k-seed$s/"  # per-episode returns, for the paired differences
     done
   done
 }

@@ -11,6 +11,10 @@ import json
 import statistics
 from pathlib import Path
 
+import numpy as np
+
+from ple_jax.evaluate.results import paired_difference
+
 ROOT = Path(__file__).resolve().parents[2]
 EFF = ROOT / "experiments" / "results" / "efficacy"
 
@@ -20,12 +24,21 @@ def method_rows(compare_json: Path) -> dict:
     return {r["method"]: r for r in doc["rows"]}, doc
 
 
+def episode_returns(results_json: Path) -> list | None:
+    """Every episode's return [S·E] of a compare method's results file (its one user: the teacher), seed-major; None
+    when the file was not kept (runs before the control stage copied it)."""
+    if not results_json.is_file():
+        return None
+    user = next(iter(json.loads(results_json.read_text())["users"].values()))
+    return np.asarray(user["returns"], np.float64).ravel().tolist()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", required=True)
     ap.add_argument("--results", required=True, type=Path)
     a = ap.parse_args()
-    res = a.results
+    res = a.results.resolve()
     name = f"{a.task}-medium-expert"
     info = json.loads((res / "data_info.json").read_text()) if (res / "data_info.json").is_file() else {}
     dataset_return = info.get("return_mean", info.get("mean_return"))
@@ -37,15 +50,25 @@ def main() -> None:
         imitation[f.stem] = {"file": str(f.relative_to(ROOT)), "normalized_score": doc["summary"]["normalized_mean"],
                              "return_mean": doc["summary"]["return_mean"], "return_se": doc["summary"]["return_se"],
                              "length_mean": user["length_mean"], "episodes": doc["summary"]["episodes"]}
-    ple, paper, diffuser, seeds = [], [], [], []
+    ple, paper, diffuser, seeds, per_episode = [], [], [], [], {"ple": [], "ple_paper": [], "diffuser": []}
     for d in sorted(res.glob("control-contrastive-seed*")):
         s = int(d.name.rsplit("seed", 1)[1])
         rows, doc = method_rows(d / "compare.json")
-        prow, _ = method_rows(res / f"control-paper-seed{s}" / "compare.json") if (res / f"control-paper-seed{s}").is_dir() else ({}, None)
+        pdir = res / f"control-paper-seed{s}"
+        prow, _ = method_rows(pdir / "compare.json") if pdir.is_dir() else ({}, None)
         seeds.append(s)
         ple.append(rows["ple"]["normalized_mean"])
         diffuser.append(rows["diffuser"]["normalized_mean"])
         paper.append(prow.get("ple", {}).get("normalized_mean"))
+        # the same --seed in both compare calls: episode i of every arm starts from the same state
+        for arm, f in (("ple", d / "ple.json"), ("diffuser", d / "diffuser.json"), ("ple_paper", pdir / "ple.json")):
+            r = episode_returns(f)
+            per_episode[arm].append(r)
+    paired = {}
+    for arm in ("ple", "ple_paper"):
+        pairs = [(a, b) for a, b in zip(per_episode[arm], per_episode["diffuser"]) if a is not None and b is not None]
+        if pairs:
+            paired[f"{arm}_minus_diffuser_return"] = paired_difference(sum((a for a, _ in pairs), []), sum((b for _, b in pairs), []))
     out = {
         "task": name,
         "seeds": seeds,
@@ -54,6 +77,7 @@ def main() -> None:
         "diffuser": diffuser,
         "selected": {s: json.loads((res / f"select-seed{s}.json").read_text())["best"] for s in seeds if (res / f"select-seed{s}.json").is_file()},
         "ple_minus_diffuser": (statistics.mean(ple) - statistics.mean(diffuser)) if ple else None,
+        "paired_return_difference": paired,  # mean ± s.e. over every (seed, episode), pooled over the seeds
         "dataset_return": dataset_return,
         "imitation": imitation,
         "command": f"TASK={a.task} experiments/efficacy/real_task.sh data pretrain imitation select control summary",
