@@ -67,6 +67,28 @@ def demo_table(demo: dict) -> list[str]:
                                                                          for s in demo["seeds"]) + "."]
 
 
+def real_task_lines(name: str, sec: dict) -> list[str]:
+    """A real task's imitation table (the unadapted planner under each sampler setting against the data's mean
+    return) and, once its control stage ran, the paired return differences of PLE against the unadapted planner."""
+    lines = [f"### {name}", "", f"Dataset mean return {sec['dataset_return']:.0f}; the unadapted planner (mean ± s.e. over its episodes):", "",
+             "| sampler setting | episodes | return | mean length | % of the data's return |", "|---|---:|---:|---:|---:|"]
+    for k, v in sec["imitation"].items():
+        lines.append(f"| {k} | {v['episodes']} | {v['return_mean']:.0f} ± {v['return_se']:.0f} | {v['length_mean']:.0f} | "
+                     f"{v['return_mean'] / sec['dataset_return']:.0%} |")
+    if sec["seeds"]:
+        lines += ["", "| teacher seed | PLE contrastive-simplex | PLE paper | unadapted | selected β, u |", "|---:|---:|---:|---:|---|"]
+        for i, s in enumerate(sec["seeds"]):
+            sel = sec["selected"].get(str(s)) or sec["selected"].get(s) or {}
+            paper = sec["ple_paper"][i]
+            lines.append(f"| {s} | {sec['ple'][i]:.1f} | {'n/a' if paper is None else f'{paper:.1f}'} | {sec['diffuser'][i]:.1f} | "
+                         f"{sel.get('beta', 'n/a')}, {sel.get('u', 'n/a')} |")
+        lines += ["", "(D4RL-normalised scores.) Paired return differences over every (seed, episode), mean ± s.e.: " + "; ".join(
+            f"{k.replace('_minus_diffuser_return', '')} − unadapted {v['mean']:+.0f} ± {v['se']:.0f}" for k, v in sec["paired_return_difference"].items()) + "."]
+    else:
+        lines += ["", "Control stage (PLE against the unadapted planner): not run."]
+    return lines
+
+
 def write_between(path: Path, name: str, lines: list[str]) -> None:
     """Replace what stands between `<!-- BEGIN {name}...-->` and `<!-- END {name} -->` in a doc (markers kept)."""
     text = path.read_text()
@@ -81,6 +103,9 @@ def markdown(summary: dict) -> str:
     demo = summary["demo"]
     if demo["status"] == "run":
         lines += [f"## Demo: {demo['criterion_met_seeds']} of {len(demo['seeds'])} seeds meet the criterion", ""] + demo_table(demo) + [""]
+    for k in ("hopper-medium-expert", "walker2d-medium-expert"):
+        if summary[k]["status"] == "run":
+            lines += real_task_lines(k, summary[k]) + [""]
     for k, v in summary.items():
         if isinstance(v, dict) and k != "demo" and v.get("status") == "not run":
             lines.append(f"- {k}: not run")
@@ -101,6 +126,9 @@ def main() -> None:
     (RESULTS / "summary.md").write_text(markdown(summary))
     if summary["demo"]["status"] == "run":
         write_between(ROOT / "docs" / "RESULTS.md", "efficacy demo table", demo_table(summary["demo"]))
+    real = [ln for k in ("hopper-medium-expert", "walker2d-medium-expert") if summary[k]["status"] == "run" for ln in real_task_lines(k, summary[k]) + [""]]
+    if real and "<!-- BEGIN efficacy real tasks" in (ROOT / "docs" / "RESULTS.md").read_text():
+        write_between(ROOT / "docs" / "RESULTS.md", "efficacy real tasks", real)
     print(markdown(summary))
 
 
