@@ -50,9 +50,10 @@ stage_pretrain() {
 }
 stage_imitation() {  # the unadapted planner under each sampler setting: does it reproduce the data's returns?
   mkdir -p "$RES/imitation"
+  d=${DDIM:-10}; tag=$([ "$d" = 10 ] || echo "-ddim$d")  # DDIM steps: 10 unless DDIM is set (then in the file name)
   for n in ${NOISES:-0.5 1.0}; do for r in $REPLANS; do
     $PLE evaluate --checkpoint "$RUN/pretrain" --task "$TASK" --method diffuser --episodes "$EPISODES" --seeds 1 \
-      --replan-every "$r" --sample.n-steps 10 --sample.noise-scale "$n" --out "$RES/imitation/noise$n-replan$r.json" --no-progress
+      --replan-every "$r" --sample.n-steps "$d" --sample.noise-scale "$n" --out "$RES/imitation/noise$n-replan$r$tag.json" --no-progress
   done; done
 }
 stage_select() {  # β and u of the extension on held-out labels of each seed's teacher (never on returns)
