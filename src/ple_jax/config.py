@@ -125,6 +125,7 @@ class AdaptConfig:
     """
 
     n_steps: int = struct.field(pytree_node=False, default=500)
+    """inversion updates: 500 for interactive use (`ple-jax adapt`); the paper's N_adapt 5000 is compare's and ablate's --n-adapt"""
     batch_size: int = struct.field(pytree_node=False, default=32)
     chunk_size: int = struct.field(pytree_node=False, default=100)
     prior: Literal["uniform", "gaussian", "fixed"] = struct.field(pytree_node=False, default="uniform")
@@ -162,8 +163,12 @@ class SampleConfig:
     n_steps: int = struct.field(pytree_node=False, default=10)
     method: Literal["ddim", "ddpm"] = struct.field(pytree_node=False, default="ddim")
     u: float = 0.02
+    """loser weight (the paper's best, 0.02)"""
     v: float = 0.2
+    """guidance strength: 0.2 ≙ Decision Diffuser's w = 1.2, the paper's setting (sample, evaluate, compare, ablate);
+    the demo and the labelling app use 1.0, under which their small planners visibly follow z (docs/RESULTS.md §1)"""
     noise_scale: float = 0.5
+    """DDIM/DDPM start noise ×, Diffuser's 0.5 (near-mode plans; 1.0 samples the data's spread)"""
     # Scale (ple_jax.diffusion.sample_users): users per compiled call, as in AdaptConfig.
     max_users_per_call: int | None = struct.field(pytree_node=False, default=None)
     memory_budget_bytes: int | None = struct.field(pytree_node=False, default=None)

@@ -51,6 +51,7 @@ class Ablate:
     seeds: int = 2
     """adaptation seeds per grid point"""
     n_adapt: int = 5000
+    """updates per row (the paper's N_adapt; `ple-jax adapt` defaults to 500 for interactive use)"""
     n_adapt_sweep: tuple[int, ...] = ()
     """extra N_adapt values, run with the default prior (--adapt.prior) and u (--sample.u)"""
     u: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05, 0.1)

@@ -52,7 +52,7 @@ class Compare:
     """use a label file whose recorded dataset (its "dataset" fingerprint) is not --dataset"""
     methods: tuple[str, ...] = METHOD_NAMES
     n_adapt: int = 5000
-    """updates for ple, guided, dpo and lora (the paper's N_adapt)"""
+    """updates for ple, guided, dpo and lora (the paper's N_adapt; `ple-jax adapt` defaults to 500 for interactive use)"""
     episodes: int = 10
     """evaluation episodes per seed and user"""
     seeds: int = 1

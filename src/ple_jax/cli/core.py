@@ -32,6 +32,7 @@ class Pretrain:
     diffusion: DiffusionConfig = DiffusionConfig()
     pretrain: PretrainConfig = PretrainConfig()
     normalizer: str = "cdf"
+    """gaussian | cdf | limits: per-feature normalisation before diffusion (Diffuser's is cdf)"""
     seed: int = 0
     max_minutes: float | None = None
     """stop at the next chunk after this much wall time, with a checkpoint; rerun to continue"""
