@@ -53,3 +53,27 @@ def test_people_table_against_a_config_value_of_a_guidance_sweep(tmp_path):
         people_table(docs, "sample.w")
     with pytest.raises(PleInputError, match="'sample' is not a number"):
         people_table(docs, "sample")
+
+
+def test_a_spread_within_the_error_bars_does_not_fill_the_y_axis():
+    """widen_to/min_span: means 0.1 apart with s.e. 0.05 get a y-span of at least 8 s.e.; a wide spread keeps its
+    own range; the normalized-score floor is 10 points."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ple_jax.evaluate.plots import min_span, widen_to
+
+    fig, ax = plt.subplots()
+    ax.errorbar([1, 2], [0.50, 0.60], yerr=[0.05, 0.05])
+    widen_to(ax, min_span([0.05, 0.05]))
+    lo, hi = ax.get_ylim()
+    assert hi - lo >= 0.4 - 1e-9 and lo < 0.5 and hi > 0.6
+    fig2, ax2 = plt.subplots()
+    ax2.plot([1, 2], [0.0, 50.0])
+    before = ax2.get_ylim()
+    widen_to(ax2, min_span([0.05], floor=10.0))
+    assert ax2.get_ylim() == before
+    assert min_span([0.1, None, float("nan")], floor=10.0) == 10.0 and min_span([2.0]) == 16.0
+    plt.close(fig), plt.close(fig2)

@@ -245,7 +245,7 @@ def plot_steer(doc: dict, path: str | Path, title: str) -> None:
         ax.hlines([eu["top"], eu["bottom"]], i - 0.42, i + 0.42, colors=["#1a9850", "#b2182b"], linestyles=":", linewidth=1)
     ax.axhline(0, color="k", linewidth=0.5)
     ax.set_xticks(np.arange(len(names)), names)
-    ax.set_ylabel("person's own utility of generated plans")
+    ax.set_ylabel("person's own utility of generated plans (± 1 s.e.)")
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7, ncol=min(len(conditions), 6), loc="upper center", bbox_to_anchor=(0.5, -0.1), frameon=False)
     fig.tight_layout()

@@ -297,6 +297,8 @@ def format_markdown(doc: dict) -> str:
 def plot_ablate(doc: dict, path: Path) -> None:
     import matplotlib
 
+    from ple_jax.evaluate.plots import min_span, widen_to  # late: ple_jax.evaluate loads MJX (`ple-jax --help` stays fast)
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -309,13 +311,15 @@ def plot_ablate(doc: dict, path: Path) -> None:
     for p in dict.fromkeys(r["prior"] for r in main):
         pts = sorted((r["u"], r["mean"], r["se"]) for r in main if r["prior"] == p)
         ax.errorbar([q[0] for q in pts], [q[1] for q in pts], [q[2] for q in pts], marker="o", capsize=3, label=p)
-    ax.set(xlabel="u", ylabel=what, title=f"{doc['task']}: N_adapt {c['n_adapt']}")
+    ax.set(xlabel="u", ylabel=f"{what} (mean ± 1 s.e. over seeds)", title=f"{doc['task']}: N_adapt {c['n_adapt']}")
+    widen_to(ax, min_span([r["se"] for r in main], floor=10.0 if what == "normalized score" else 0.0))
     ax.legend(fontsize=8)
     if len(sweep) > 1:
         pts = sorted((r["n_adapt"], r["mean"], r["se"]) for r in sweep)
         ax = axes[0, 1]
         ax.errorbar([q[0] for q in pts], [q[1] for q in pts], [q[2] for q in pts], marker="o", capsize=3)
-        ax.set(xscale="log", xlabel="N_adapt", ylabel=what, title=f"prior {c['adapt']['prior']}, u = {c['sample']['u']:g}")
+        ax.set(xscale="log", xlabel="N_adapt", ylabel=f"{what} (mean ± 1 s.e. over seeds)", title=f"prior {c['adapt']['prior']}, u = {c['sample']['u']:g}")
+        widen_to(ax, min_span([r["se"] for r in sweep], floor=10.0 if what == "normalized score" else 0.0))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

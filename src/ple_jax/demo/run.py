@@ -280,7 +280,7 @@ def plot(results: dict, path: Path) -> None:
         k = a.replace("-", "_")
         ax.bar(x + (j - (len(arms) - 1) / 2) * w, [r[k] for r in t], w, yerr=[r[k + "_se"] for r in t], label=a, color=COLORS.get(a, None))
     ax.set_xticks(x, [f"{r['user']}\n{r['criterion']}" for r in t], fontsize=7)
-    ax.set_ylabel("user's own utility (std. units)")
+    ax.set_ylabel("user's own utility (std. units; ± 1 s.e.)")
     ax.axhline(0, color="k", lw=0.5)
     ax.legend(fontsize=7, ncol=len(arms))
     ax.set_title(f"{results['task']}: adapted ≥ 3 s.e. ahead of unadapted for {results['users_ahead_3se']}/{results['num_users']} users "

@@ -19,6 +19,22 @@ from ple_jax.errors import require
 from ple_jax.evaluate.results import load_results
 
 
+def widen_to(ax, min_span: float) -> None:
+    """Widen an axes' y-range to at least `min_span` around its middle (never narrower), so that a spread within
+    the error bars does not fill the plot like a trend."""
+    lo, hi = ax.get_ylim()
+    if hi - lo < min_span:
+        mid = 0.5 * (lo + hi)
+        ax.set_ylim(mid - 0.5 * min_span, mid + 0.5 * min_span)
+
+
+def min_span(ses, floor: float = 0.0) -> float:
+    """The y-span a plot of means with these standard errors should have at least: 8 s.e. of its widest bar (a
+    difference of 2 s.e. then takes at most a quarter of the axis), or `floor` (e.g. 10 normalized points)."""
+    ses = [float(x) for x in ses if x is not None and x == x]
+    return max([floor] + [8.0 * x for x in ses])
+
+
 def score_table(docs: Iterable[dict], metric: str = "normalized") -> dict[str, list[tuple[int | None, float, float]]]:
     """{method: [(n_query, mean, se)] sorted by n_query} from results documents (summary.<metric>_mean/_se)."""
     table: dict[str, list] = defaultdict(list)
@@ -56,7 +72,8 @@ def plot_score_vs_queries(results, path, metric: str = "normalized", title: str 
         ax.set_xscale("log")
         ax.set_xticks(xs, [str(x) for x in xs])
     ax.set_xlabel("N_query (labelled pairs per user)")
-    ax.set_ylabel("normalized score" if metric == "normalized" else metric)
+    ax.set_ylabel(("normalized score" if metric == "normalized" else metric) + " (mean ± 1 s.e. over episodes)")
+    widen_to(ax, min_span([se for rows in table.values() for _, _, se in rows], floor=10.0 if metric == "normalized" else 0.0))
     ax.set_title(title or ", ".join(tasks), fontsize=9)
     ax.legend(fontsize=7)
     return _save(fig, path)
@@ -153,7 +170,8 @@ def plot_people_utility(docs, path, title: str | None = None, x: str = "checkpoi
             ax.set_xscale("log")
         ax.set_xticks(xs, [f"{s / 1000:g}k" if by_updates and s >= 1000 else f"{s:g}" for s in xs], fontsize=7)
         ax.minorticks_off()
-    axes[0][0].set_ylabel("person's own utility (closed loop)")
+        widen_to(ax, min_span([se for pts in table[person].values() for _, _, se in pts]))
+    axes[0][0].set_ylabel("person's own utility (closed loop; ± 1 s.e.)")
     axes[0][-1].legend(fontsize=7)
     fig.suptitle(title or f"{docs[0]['task']}: simulated people, mean ± s.e. over executed episodes", fontsize=9)
     return _save(fig, path)
