@@ -33,6 +33,9 @@ def demo_section() -> dict:
             "criterion_met": all(u["gain_in_se"] >= 3 and u["gap_closed"] >= 0.5 and u["oracle"] - u["unadapted"] >= 3 * u["oracle_se_diff"]
                                  for u in users),
             "paper_users_3se": sum((u["paper"] - u["unadapted"]) >= 3 * u["paper_se_diff"] for u in users),
+            # the same criterion for the paper's objective: ≥ 3 s.e. and ≥ half of the unadapted → oracle gap
+            "paper_users_criterion": sum((u["paper"] - u["unadapted"]) >= max(3 * u["paper_se_diff"], 0.5 * (u["oracle"] - u["unadapted"]))
+                                         for u in users),
             "command": next((l.split(": ", 1)[1] for l in info if l.startswith("command: ")), None),
             "machine": next((l.split(": ", 1)[1] for l in info if l.startswith("machine: ")), doc["device"]),
         })
@@ -63,6 +66,10 @@ def demo_table(demo: dict) -> list[str]:
         for u in s["users"]:
             lines.append(f"| {s['seed']} | {u['user']} | {u['unadapted']:.2f} | {u['paper']:.2f} | {u['label_mean']:.2f} | {u['adapted']:.2f} | "
                          f"{u['oracle']:.2f} | {u['gain_in_se']:.1f} | {u['gap_closed']:.0%} |")
+    n_users = sum(len(s["users"]) for s in demo["seeds"])
+    lines += ["", f"The criterion (gain ≥ 3 s.e. of the paired difference and ≥ half the unadapted → oracle gap) per user-seed: adapted "
+              f"{sum(u['gain_in_se'] >= 3 and u['gap_closed'] >= 0.5 for s in demo['seeds'] for u in s['users'])} of {n_users}, "
+              f"paper {sum(s['paper_users_criterion'] for s in demo['seeds'])} of {n_users}."]
     return lines + ["", "Selected on held-out labels per seed: " + ", ".join(f"seed {s['seed']}: β {s['selected']['beta']:g}, u {s['selected']['u']:g}"
                                                                          for s in demo["seeds"]) + "."]
 
