@@ -65,15 +65,17 @@ stage_select() {  # β and u of the extension on held-out labels of each seed's 
 chosen() {  # chosen KEY SEED: the select stage's best value (or the BETA / U override)
   ${PY:-python} -c "import json,sys; print(json.load(open('$RES/select-seed$2.json'))['best']['$1'])"
 }
-stage_control() {
+stage_control() {  # V set: folders control-<k>-seed<S>-v<V> (a guidance-strength variant beside the default v 1.0)
+  tag=${V:+-v$V}
   for s in ${SEEDS:-0 1 2}; do
     beta=${BETA:-$(chosen beta "$s")}; u=${U:-$(chosen u "$s")}
     $PLE compare $COMMON --methods ple diffuser $EXT --adapt.beta "$beta" --sample.u "$u" --teacher-seed "$s" --seed "$s" \
-      --out "$RUN/control-contrastive-seed$s"
-    $PLE compare $COMMON --methods ple --teacher-seed "$s" --seed "$s" --out "$RUN/control-paper-seed$s"
+      --out "$RUN/control-contrastive-seed$s$tag"
+    $PLE compare $COMMON --methods ple --teacher-seed "$s" --seed "$s" --out "$RUN/control-paper-seed$s$tag"
     for k in contrastive paper; do
-      mkdir -p "$RES/control-$k-seed$s"; cp "$RUN/control-$k-seed$s/compare.json" "$RUN/control-$k-seed$s/compare.md" "$RES/control-$k-seed$s/"
-      cp "$RUN"/control-$k-seed$s/results/*.json "$RES/control-$k-seed$s/"  # per-episode returns, for the paired differences
+      d=control-$k-seed$s$tag
+      mkdir -p "$RES/$d"; cp "$RUN/$d/compare.json" "$RUN/$d/compare.md" "$RES/$d/"
+      cp "$RUN"/$d/results/*.json "$RES/$d/"  # per-episode returns, for the paired differences
     done
   done
 }

@@ -33,6 +33,41 @@ def episode_returns(results_json: Path) -> list | None:
     return np.asarray(user["returns"], np.float64).ravel().tolist()
 
 
+def control_section(res: Path, seeds: list[int], tag: str) -> dict:
+    """PLE (contrastive-simplex and the paper's objective) against the unadapted planner for one guidance strength:
+    per-seed normalized means, mean episode lengths and the paired return differences over every (seed, episode)."""
+    ple, paper, diffuser, lengths = [], [], [], {"ple": [], "ple_paper": [], "diffuser": []}
+    per_episode = {"ple": [], "ple_paper": [], "diffuser": []}
+    for s in seeds:
+        d, pdir = res / f"control-contrastive-seed{s}{tag}", res / f"control-paper-seed{s}{tag}"
+        rows, _ = method_rows(d / "compare.json")
+        prow, _ = method_rows(pdir / "compare.json") if pdir.is_dir() else ({}, None)
+        ple.append(rows["ple"]["normalized_mean"])
+        diffuser.append(rows["diffuser"]["normalized_mean"])
+        paper.append(prow.get("ple", {}).get("normalized_mean"))
+        # the same --seed in both compare calls: episode i of every arm starts from the same state
+        for arm, f in (("ple", d / "ple.json"), ("diffuser", d / "diffuser.json"), ("ple_paper", pdir / "ple.json")):
+            per_episode[arm].append(episode_returns(f))
+            lengths[arm].append(episode_lengths(f))
+    paired = {}
+    for arm in ("ple", "ple_paper"):
+        pairs = [(a, b) for a, b in zip(per_episode[arm], per_episode["diffuser"]) if a is not None and b is not None]
+        if pairs:
+            paired[f"{arm}_minus_diffuser_return"] = paired_difference(sum((a for a, _ in pairs), []), sum((b for _, b in pairs), []))
+    mean_length = {arm: (statistics.mean(x for l in v if l is not None for x in l) if any(l is not None for l in v) else None) for arm, v in lengths.items()}
+    return {"seeds": seeds, "ple": ple, "ple_paper": paper, "diffuser": diffuser,
+            "ple_minus_diffuser": (statistics.mean(ple) - statistics.mean(diffuser)) if ple else None,
+            "paired_return_difference": paired,  # mean ± s.e. over every (seed, episode), pooled over the seeds
+            "mean_episode_length": mean_length}
+
+
+def episode_lengths(results_json: Path) -> list | None:
+    if not results_json.is_file():
+        return None
+    user = next(iter(json.loads(results_json.read_text())["users"].values()))
+    return np.asarray(user["lengths"], np.float64).ravel().tolist()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", required=True)
@@ -50,34 +85,17 @@ def main() -> None:
         imitation[f.stem] = {"file": str(f.relative_to(ROOT)), "normalized_score": doc["summary"]["normalized_mean"],
                              "return_mean": doc["summary"]["return_mean"], "return_se": doc["summary"]["return_se"],
                              "length_mean": user["length_mean"], "episodes": doc["summary"]["episodes"]}
-    ple, paper, diffuser, seeds, per_episode = [], [], [], [], {"ple": [], "ple_paper": [], "diffuser": []}
-    for d in sorted(res.glob("control-contrastive-seed*")):
-        s = int(d.name.rsplit("seed", 1)[1])
-        rows, doc = method_rows(d / "compare.json")
-        pdir = res / f"control-paper-seed{s}"
-        prow, _ = method_rows(pdir / "compare.json") if pdir.is_dir() else ({}, None)
-        seeds.append(s)
-        ple.append(rows["ple"]["normalized_mean"])
-        diffuser.append(rows["diffuser"]["normalized_mean"])
-        paper.append(prow.get("ple", {}).get("normalized_mean"))
-        # the same --seed in both compare calls: episode i of every arm starts from the same state
-        for arm, f in (("ple", d / "ple.json"), ("diffuser", d / "diffuser.json"), ("ple_paper", pdir / "ple.json")):
-            r = episode_returns(f)
-            per_episode[arm].append(r)
-    paired = {}
-    for arm in ("ple", "ple_paper"):
-        pairs = [(a, b) for a, b in zip(per_episode[arm], per_episode["diffuser"]) if a is not None and b is not None]
-        if pairs:
-            paired[f"{arm}_minus_diffuser_return"] = paired_difference(sum((a for a, _ in pairs), []), sum((b for _, b in pairs), []))
+    controls = {}
+    for d in sorted(res.glob("control-contrastive-seed*")):  # control-contrastive-seed<S>[-v<V>]
+        seed, _, v = d.name.rsplit("seed", 1)[1].partition("-v")
+        controls.setdefault(v or "1.0", []).append(int(seed))
+    sections = {f"v{v}": control_section(res, seeds, "" if v == "1.0" else f"-v{v}") for v, seeds in sorted(controls.items())}
+    default = sections.get("v1.0", control_section(res, [], ""))
     out = {
         "task": name,
-        "seeds": seeds,
-        "ple": ple,  # the contrastive-simplex extension
-        "ple_paper": paper,  # the paper's objective (reference)
-        "diffuser": diffuser,
-        "selected": {s: json.loads((res / f"select-seed{s}.json").read_text())["best"] for s in seeds if (res / f"select-seed{s}.json").is_file()},
-        "ple_minus_diffuser": (statistics.mean(ple) - statistics.mean(diffuser)) if ple else None,
-        "paired_return_difference": paired,  # mean ± s.e. over every (seed, episode), pooled over the seeds
+        **default,  # the control at the script's default guidance v = 1.0
+        "selected": {s: json.loads((res / f"select-seed{s}.json").read_text())["best"] for s in default["seeds"] if (res / f"select-seed{s}.json").is_file()},
+        "controls": sections,  # every guidance strength v run: {"v1.0": ..., "v0.2": ...}
         "dataset_return": dataset_return,
         "imitation": imitation,
         "command": f"TASK={a.task} experiments/efficacy/real_task.sh data pretrain imitation select control summary",

@@ -82,15 +82,22 @@ def real_task_lines(name: str, sec: dict) -> list[str]:
     for k, v in sec["imitation"].items():
         lines.append(f"| {k} | {v['episodes']} | {v['return_mean']:.0f} ± {v['return_se']:.0f} | {v['length_mean']:.0f} | "
                      f"{v['return_mean'] / sec['dataset_return']:.0%} |")
-    if sec["seeds"]:
-        lines += ["", "| teacher seed | PLE contrastive-simplex | PLE paper | unadapted | selected β, u |", "|---:|---:|---:|---:|---|"]
-        for i, s in enumerate(sec["seeds"]):
-            sel = sec["selected"].get(str(s)) or sec["selected"].get(s) or {}
-            paper = sec["ple_paper"][i]
-            lines.append(f"| {s} | {sec['ple'][i]:.1f} | {'n/a' if paper is None else f'{paper:.1f}'} | {sec['diffuser'][i]:.1f} | "
-                         f"{sel.get('beta', 'n/a')}, {sel.get('u', 'n/a')} |")
-        lines += ["", "(D4RL-normalised scores.) Paired return differences over every (seed, episode), mean ± s.e.: " + "; ".join(
-            f"{k.replace('_minus_diffuser_return', '')} − unadapted {v['mean']:+.0f} ± {v['se']:.0f}" for k, v in sec["paired_return_difference"].items()) + "."]
+    if sec.get("controls"):
+        lines += ["", "PLE against the unadapted planner (PT's scripted teacher, N_query 50; D4RL-normalised score, mean episode length "
+                  "over the seed's episodes):", "",
+                  "| guidance v | teacher seed | PLE contrastive-simplex | PLE paper | unadapted | selected β, u | mean length (c-s / paper / unadapted) |",
+                  "|---|---:|---:|---:|---:|---|---|"]
+        for v, c in sec["controls"].items():
+            for i, s in enumerate(c["seeds"]):
+                sel = sec["selected"].get(str(s)) or sec["selected"].get(s) or {}
+                paper = c["ple_paper"][i]
+                ln = c["mean_episode_length"]
+                lines.append(f"| {v[1:]} | {s} | {c['ple'][i]:.1f} | {'n/a' if paper is None else f'{paper:.1f}'} | {c['diffuser'][i]:.1f} | "
+                             f"{sel.get('beta', 'n/a')}, {sel.get('u', 'n/a')} | "
+                             + " / ".join("n/a" if ln[a] is None else f"{ln[a]:.0f}" for a in ("ple", "ple_paper", "diffuser")) + " |")
+        lines += [""] + [f"Paired return differences at v {v[1:]} over every (seed, episode), mean ± s.e.: " + "; ".join(
+            f"{k.replace('_minus_diffuser_return', '')} − unadapted {d['mean']:+.0f} ± {d['se']:.0f}" for k, d in c["paired_return_difference"].items()) + "."
+            for v, c in sec["controls"].items()]
     else:
         lines += ["", "Control stage (PLE against the unadapted planner): not run."]
     return lines
