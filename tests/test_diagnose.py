@@ -1,7 +1,6 @@
 """ple-jax diagnose (analysis/diagnose.py): the use-of-z check is exactly zero for a planner whose context pathway is
 cut, non-zero otherwise; the inversion report's spreads and accuracies are what they say; the command writes its files."""
 
-import dataclasses
 import json
 import types
 
@@ -10,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ple_jax.analysis.diagnose import DiagnoseConfig, diagnose, use_of_z
+from ple_jax.analysis.diagnose import DiagnoseConfig, _mean_pairwise, diagnose, use_of_z
 from ple_jax.config import AdaptConfig, ModelConfig
 from ple_jax.data.normalization import fit_normalizer
 from ple_jax.data.toy import style_episodes
@@ -56,8 +55,9 @@ def test_inversion_report_spreads_and_accuracy(toy):
     a, b = doc["inversion"]
     assert a["user"] == "a" and a["z_w_restart_spread"] > 0 and 0.0 <= a["heldout_accuracy"] <= 1.0
     assert "distance_to_oracle" in a and "distance_to_oracle" not in b and len(a["final_loss"]) == 3
-    one = diagnose(pre, prepared, labels, dataclasses.replace(cfg, restarts=1))
-    assert one["inversion"][0]["z_w_restart_spread"] == 0.0
+    assert _mean_pairwise(np.zeros((1, 4))) == 0.0  # one restart: no spread (checked on the helper, not a second run)
+    z = np.array([[0.0, 0.0], [3.0, 4.0], [0.0, 0.0]])
+    assert np.isclose(_mean_pairwise(z), 10.0 / 3)  # mean distance over the 3 pairs: (5 + 0 + 5) / 3
     json.dumps(doc)  # JSON-able as written
 
 
