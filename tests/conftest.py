@@ -67,19 +67,24 @@ def scored_toy(tmp_path_factory):
 
 
 # The slowest test files, slowest first (seconds per file on one pinned core of this project's 2-core
-# machine, roughly, from `pytest -n 2 --dist loadfile --durations=40`). `make test` passes --no-loadscope-reorder so that
+# machine, from the junit XML of `pytest -n 2 --dist loadfile --junitxml=F`, setup included). `make test` passes --no-loadscope-reorder so that
 # pytest-xdist hands files out in this order: the longest jobs start first and the two workers finish
 # together, instead of one worker running the one-test demo file alone at the end.
 SLOWEST_FIRST = (
-    "tests/test_demo.py",  # 139 s
-    "tests/faults/test_crash_resume.py",  # 122 s
-    "tests/test_adapt.py",  # 120 s
-    "tests/envs/test_gym_parity.py",  # 90 s
-    "tests/baselines/test_registry.py",  # 70 s
-    "tests/faults/test_bad_input_sweep.py",  # 60 s
-    "tests/test_ablate.py",  # 46 s
-    "tests/data/test_build.py",  # 43 s
-    "tests/faults/test_determinism.py",  # 38 s
+    "tests/faults/test_crash_resume.py",  # 246 s
+    "tests/test_adapt.py",  # 239 s
+    "tests/test_demo.py",  # 200 s
+    "tests/envs/test_gym_parity.py",  # 122 s
+    "tests/test_cli.py",  # 112 s
+    "tests/baselines/test_registry.py",  # 95 s
+    "tests/baselines/test_iql.py",  # 69 s
+    "tests/test_diagnose.py",  # 68 s (50 s since its second run went)
+    "tests/test_models.py",  # 62 s
+    "tests/behavior/test_behavior.py",  # 60 s
+    "tests/baselines/test_compare_cli.py",  # 60 s
+    "tests/test_qd.py",  # 56 s
+    "tests/faults/test_determinism.py",  # 53 s
+    "tests/test_ablate.py",  # 49 s
 )
 
 
