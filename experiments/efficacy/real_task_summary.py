@@ -91,8 +91,18 @@ def main() -> None:
         controls.setdefault(v or "1.0", []).append(int(seed))
     sections = {f"v{v}": control_section(res, seeds, "" if v == "1.0" else f"-v{v}") for v, seeds in sorted(controls.items())}
     default = sections.get("v1.0", control_section(res, [], ""))
+    # the oracle stage: z from the top / bottom episodes by return, and the teacher's label-mean, closed loop
+    oracle = {}
+    for d in sorted(res.glob("oracle-seed*")):
+        for f in sorted(d.glob("*-results.json")):
+            doc = json.loads(f.read_text())
+            for user, u in doc["users"].items():
+                oracle.setdefault(d.name, {})[f"{f.stem.removesuffix('-results')}:{user}"] = {
+                    "normalized_mean": u["normalized_mean"], "return_mean": u["return_mean"], "return_se": u["return_se"],
+                    "length_mean": u["length_mean"], "file": str(f.relative_to(ROOT))}
     out = {
         "task": name,
+        "oracle": oracle,
         **default,  # the control at the script's default guidance v = 1.0
         "selected": {s: json.loads((res / f"select-seed{s}.json").read_text())["best"] for s in default["seeds"] if (res / f"select-seed{s}.json").is_file()},
         "controls": sections,  # every guidance strength v run: {"v1.0": ..., "v0.2": ...}

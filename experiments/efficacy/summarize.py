@@ -100,6 +100,11 @@ def real_task_lines(name: str, sec: dict) -> list[str]:
             for v, c in sec["controls"].items()]
     else:
         lines += ["", "Control stage (PLE against the unadapted planner): not run."]
+    for run, rows in (sec.get("oracle") or {}).items():
+        lines += ["", f"Fixed z closed loop ({run}: `oracle` z from the top / bottom episodes by return, an upper reference that sees returns; "
+                  "`label-mean` from the teacher's labels only), the control's sampler:", "",
+                  "| z | normalized | return | mean length |", "|---|---:|---:|---:|"]
+        lines += [f"| {k} | {v['normalized_mean']:.1f} | {v['return_mean']:.0f} ± {v['return_se']:.0f} | {v['length_mean']:.0f} |" for k, v in rows.items()]
     return lines
 
 
