@@ -75,7 +75,7 @@ def test_whole_episode_embedding_is_the_encoder_over_every_step():
 def test_latent_command_writes_report_and_plot(scored_toy, tmp_path, capsys):
     data, run, returns = scored_toy
     out = tmp_path / "lat"
-    argv = ["latent", "--checkpoint", str(run), "--dataset", str(data), "--out", str(out), "--task", "pointmass",
+    argv = ["latent", "--checkpoint", str(run), "--dataset", str(data), "--out", str(out), "--task", "pointmass", "--use-of-z-segments", "32",
             "--reference-random", "0", "--reference-expert", "10", "--max-episodes", "30", "--perplexity", "5"]
     assert main(argv) == 0
     doc = json.loads((out / "latent.json").read_text())
@@ -89,7 +89,11 @@ def test_latent_command_writes_report_and_plot(scored_toy, tmp_path, capsys):
     assert doc["report"]["pooled_features"]["probe_r2"] > 0.5
     cond = doc["conditioning"]  # the untrained planner's loss moves with z (its conditioning is random, not ignored)
     assert cond["pairs"] > 0 and cond["relative_spread"] > 0 and cond["z_random_max"] >= cond["z_random_mean"]
-    assert "probe R²" in capsys.readouterr().out
+    use = doc["use_of_z"]  # matched z against a shuffled z and ε(∅), per k bucket (diagnose's check)
+    assert [r["k_low"] for r in use] == sorted(r["k_low"] for r in use) and len(use) == 4
+    assert all(r["matched"] != r["null"] and np.isfinite([r["matched"], r["shuffled"], r["null"]]).all() for r in use)
+    printed = capsys.readouterr().out
+    assert "probe R²" in printed and "ε(∅)" in printed
     assert main(argv[:-4] + ["--max-episodes", "5"]) == 2
     assert "--max-episodes must be >= 20" in capsys.readouterr().err
     assert main(["latent", "--checkpoint", str(run), "--dataset", str(data), "--out", str(out), "--task", "pointmass"]) == 2

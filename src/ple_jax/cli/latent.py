@@ -49,6 +49,8 @@ class Latent:
     step: int | None = None
     loss_batches: int = 16
     """minibatches (32 pairs each) of the conditioning-sensitivity check"""
+    use_of_z_segments: int = 256
+    """dataset segments per k bucket of the use-of-z check (matched z vs a shuffled z vs ε(∅); ple-jax diagnose's)"""
 
 
 def conditioning_sensitivity(pre, episodes, z_dataset, seed: int, n_batches: int, n_random: int = 16) -> dict:
@@ -87,6 +89,7 @@ def run_latent(c: Latent) -> dict:
     import jax
     import numpy as np
 
+    from ple_jax.analysis.diagnose import use_of_z
     from ple_jax.analysis.latent import episode_embeddings, initial_encoder, latent_report, plot_latent, tsne_2d
     from ple_jax.checkpoint import write_json_atomic
     from ple_jax.data.sources import dataset_stem, load_dataset
@@ -123,6 +126,8 @@ def run_latent(c: Latent) -> dict:
     pooled = np.asarray(episode_means(prepared.context))
     numbers = latent_report(z, scores, {"z_at_init": z0, "pooled_features": pooled}, k=c.neighbours)
     conditioning = conditioning_sensitivity(pre, d4rl.episodes, z, c.seed, c.loss_batches)
+    # the matched z against ε(∅) and a shuffled z (the check above never compares the matched z with ε(∅))
+    z_use = use_of_z(pre, prepared, jax.random.PRNGKey(c.seed + 2), c.use_of_z_segments, 4)
     xy = tsne_2d(z, seed=c.seed, perplexity=c.perplexity)
     out = Path(c.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -146,6 +151,7 @@ def run_latent(c: Latent) -> dict:
         "tsne": xy.tolist(),
         "report": numbers,
         "conditioning": conditioning,
+        "use_of_z": z_use,
         "config": {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(c).items()},
         "seconds": time.time() - t0,
     }
@@ -158,6 +164,9 @@ def run_latent(c: Latent) -> dict:
     print(f"denoising loss of {cd['pairs']} teacher pairs' segments under z: centre {cd['z_centre']:.5f}, dataset f(τ_full) "
           f"{cd['z_dataset_mean']:.5f} (range {cd['z_dataset_min']:.5f}–{cd['z_dataset_max']:.5f}), uniform random {cd['z_random_mean']:.5f}; "
           f"spread {100 * cd['relative_spread']:.2f} % of the centre's")
+    for r in z_use:
+        print(f"k {r['k_low']}-{r['k_high']}: denoising error with the matched z {r['matched']:.4f}, a shuffled z {r['shuffled']:.4f}, "
+              f"ε(∅) {r['null']:.4f}; use of z {100 * r['use_of_z']:.1f} %")
     print(f"-> {out}/latent.json, {out}/latent.png")
     return doc
 
