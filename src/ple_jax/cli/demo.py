@@ -9,7 +9,7 @@ from ple_jax.demo.run import DemoConfig
 
 @dataclasses.dataclass(frozen=True)
 class Demo:
-    """The embedded default task: point-mass styles, simulated users, adapted vs unadapted (make demo)."""
+    """The embedded default task: point-mass styles, simulated users, adapted vs unadapted (make demo); its flags are --config.* (unlike other commands) because they are the fields of ple_jax.demo.run.DemoConfig, the one config run_demo(cfg) takes in Python too, so the command and the library cannot drift apart."""
 
     config: DemoConfig = DemoConfig()
 
