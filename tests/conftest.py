@@ -67,24 +67,24 @@ def scored_toy(tmp_path_factory):
 
 
 # The slowest test files, slowest first (seconds per file on one pinned core of this project's 2-core
-# machine, from the junit XML of `pytest -n 2 --dist loadfile --junitxml=F`, setup included). `make test` passes --no-loadscope-reorder so that
+# machine, from the junit XML of `pytest -n 2 --dist loadfile --junitxml=F`; whole suite 767 s there). `make test` passes --no-loadscope-reorder so that
 # pytest-xdist hands files out in this order: the longest jobs start first and the two workers finish
 # together, instead of one worker running the one-test demo file alone at the end.
 SLOWEST_FIRST = (
-    "tests/faults/test_crash_resume.py",  # 246 s
-    "tests/test_adapt.py",  # 239 s
-    "tests/test_demo.py",  # 200 s
-    "tests/envs/test_gym_parity.py",  # 122 s
-    "tests/test_cli.py",  # 112 s
-    "tests/baselines/test_registry.py",  # 95 s
-    "tests/baselines/test_iql.py",  # 69 s
-    "tests/test_diagnose.py",  # 68 s (50 s since its second run went)
-    "tests/test_models.py",  # 62 s
-    "tests/behavior/test_behavior.py",  # 60 s
-    "tests/baselines/test_compare_cli.py",  # 60 s
-    "tests/test_qd.py",  # 56 s
-    "tests/faults/test_determinism.py",  # 53 s
-    "tests/test_ablate.py",  # 49 s
+    "tests/faults/test_crash_resume.py",  # 153 s
+    "tests/test_adapt.py",  # 130 s
+    "tests/test_demo.py",  # 111 s
+    "tests/test_cli.py",  # 76 s
+    "tests/envs/test_gym_parity.py",  # 60 s
+    "tests/behavior/test_behavior.py",  # 58 s
+    "tests/test_models.py",  # 54 s
+    "tests/baselines/test_compare_cli.py",  # 48 s
+    "tests/baselines/test_registry.py",  # 46 s
+    "tests/test_qd.py",  # 45 s
+    "tests/test_diagnose.py",  # 45 s
+    "tests/test_ablate.py",  # 45 s
+    "tests/label/test_label_adapt.py",  # 41 s
+    "tests/baselines/test_iql.py",  # 40 s
 )
 
 
