@@ -12,7 +12,10 @@
 # REPLANS ("4"; "1 4" on a GPU), NOISE and REPLAN (the control's sampler: the imitation stage's best, chosen by the
 # unadapted planner's return alone, shared by every arm), SEEDS ("0 1 2"), V (1.0). The extension's β and u are
 # chosen per seed on held-out teacher labels (stage select: 3-fold cross-validation, SELECT_N_ADAPT inversion steps
-# per fold); BETA and U override. With $OUT set (a device call), results and the checkpoint go there.
+# per fold); BETA and U override. Stage oracle: fixed z from the top / bottom episodes by return (an upper reference)
+# and the teacher's label-mean, each closed loop with the control's sampler (oracle_ple.py; SEEDS default "0").
+# V set: the control's folders get a -v<V> suffix (a guidance variant beside v 1.0); DDIM: imitation's DDIM steps.
+# With $OUT set (a device call), results and the checkpoint go there.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 PLE=${PLE:-ple-jax}

@@ -25,7 +25,9 @@ def demo_section() -> dict:
         info = run_txt.read_text().splitlines() if run_txt.is_file() else []
         users = [{"user": r["user"], "criterion": r["criterion"], "unadapted": r["unadapted"], "adapted": r["adapted"], "oracle": r["oracle"],
                   "paper": r["paper"], "label_mean": r["label_mean"], "se_diff": r["se_diff"], "paper_se_diff": r["paper_se_diff"],
-                  "oracle_se_diff": r["oracle_se_diff"], "gain_in_se": r["adapted_gain_in_se"], "gap_closed": r["gap_closed"]} for r in doc["table"]]
+                  "oracle_se_diff": r["oracle_se_diff"], "gain_in_se": r["adapted_gain_in_se"], "gap_closed": r["gap_closed"],
+                  "replicate_diff": {a: r.get(f"{a}_replicate_diff") for a in ("unadapted", "paper", "label_mean", "adapted", "oracle")}}
+                 for r in doc["table"]]
         seeds.append({
             "seed": doc["config"]["seed"], "file": str(path.relative_to(ROOT)), "users": users,
             "selected": {"beta": doc["selection"]["beta"], "u": doc["selection"]["u"]},
@@ -70,6 +72,11 @@ def demo_table(demo: dict) -> list[str]:
     lines += ["", f"The criterion (gain ≥ 3 s.e. of the paired difference and ≥ half the unadapted → oracle gap) per user-seed: adapted "
               f"{sum(u['gain_in_se'] >= 3 and u['gap_closed'] >= 0.5 for s in demo['seeds'] for u in s['users'])} of {n_users}, "
               f"paper {sum(s['paper_users_criterion'] for s in demo['seeds'])} of {n_users}."]
+    reps = [abs(x) for s in demo["seeds"] for u in s["users"] for x in u["replicate_diff"].values() if x is not None]
+    if reps:
+        gains = [u["adapted"] - u["unadapted"] for s in demo["seeds"] for u in s["users"]]
+        lines += ["", f"Replicates: an arm's mean over one noise draw minus the other on the same 16 starts moves by at most {max(reps):.2f} "
+                  f"(median {statistics.median(reps):.2f}) over every arm, user and seed; the smallest adapted gain is {min(gains):.2f}."]
     return lines + ["", "Selected on held-out labels per seed: " + ", ".join(f"seed {s['seed']}: β {s['selected']['beta']:g}, u {s['selected']['u']:g}"
                                                                          for s in demo["seeds"]) + "."]
 

@@ -14,7 +14,9 @@ Arms, each rolled out from the same `eval_starts` start states with the same `ev
                  loser weight u chosen per run by cross-validated held-out label accuracy (`select_*`; adapt/select.py)
     oracle       z = the mean f(τ_full) of the controller family the user's utility rates highest (the reach of z)
 `se_diff` is the s.e. of the paired difference adapted − unadapted over the eval_starts × eval_draws rows. The
-paper arm keeps the paper's u (`sample.u`); label-mean and adapted use the selected u.
+paper arm keeps the paper's u (`sample.u`); label-mean and adapted use the selected u. With eval_draws ≥ 2,
+`<arm>_replicate_diff` is the arm's mean over noise draw 0 minus draw 1 on the same starts (how far a replicate of
+the arm moves); `per_episode[arm]` holds every episode's utility, start-major.
 """
 
 from __future__ import annotations
@@ -221,6 +223,9 @@ def run_demo(cfg: DemoConfig) -> dict:
             if arm != "unadapted":
                 row[f"{key_}_se_diff"] = se_d
             row[f"{key_}_features"] = dict(zip(task.features, raw[a_i, i].mean(0).tolist()))
+            if cfg.eval_draws >= 2:  # the same arm on the same starts with other noise: how far a replicate moves
+                row[f"{key_}_replicate_diff"] = float(util[a_i, i, 0 :: cfg.eval_draws].mean() - util[a_i, i, 1 :: cfg.eval_draws].mean())
+            row.setdefault("per_episode", {})[arm] = util[a_i, i].tolist()  # [starts · draws], start-major
         row["se_diff"] = row["adapted_se_diff"]
         gain, gap = row["adapted"] - row["unadapted"], row["oracle"] - row["unadapted"]
         row["adapted_gain_in_se"] = gain / max(row["se_diff"], 1e-12)
