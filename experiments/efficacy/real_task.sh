@@ -78,7 +78,7 @@ stage_control() {  # V set: folders control-<k>-seed<S>-v<V> (a guidance-strengt
     for k in contrastive paper; do
       d=control-$k-seed$s$tag
       mkdir -p "$RES/$d"; cp "$RUN/$d/compare.json" "$RUN/$d/compare.md" "$RES/$d/"
-      cp "$RUN"/$d/results/*.json "$RES/$d/"  # per-episode returns, for the paired differences
+      cp "$RUN"/$d/results/*.json "$RUN/$d/adapted-ple.json" "$RES/$d/"  # per-episode returns (paired differences), the inverted z
     done
   done
 }

@@ -100,9 +100,23 @@ def main() -> None:
                 oracle.setdefault(d.name, {})[f"{f.stem.removesuffix('-results')}:{user}"] = {
                     "normalized_mean": u["normalized_mean"], "return_mean": u["return_mean"], "return_se": u["return_se"],
                     "length_mean": u["length_mean"], "file": str(f.relative_to(ROOT))}
+    # how far each inverted z_w lands from the oracle's (the top-decile episodes' mean embedding) and from the bottom's
+    z_distance = {}
+    orc = res / "oracle-seed0" / "oracle.json"
+    if orc.is_file():
+        o = json.loads(orc.read_text())["users"]["top-decile"]
+        top, bottom = np.asarray(o["z_w"]), np.asarray(o["z_l"])
+        z_distance["top_to_bottom_decile"] = float(np.linalg.norm(top - bottom))
+        for k in ("contrastive", "paper"):
+            f = res / f"control-{k}-seed0" / "adapted-ple.json"
+            if f.is_file():
+                z = np.asarray(next(iter(json.loads(f.read_text())["users"].values()))["z_w"])
+                z_distance[f"{k}_z_w_to_top_decile"] = float(np.linalg.norm(z - top))
+                z_distance[f"{k}_z_w_to_bottom_decile"] = float(np.linalg.norm(z - bottom))
     out = {
         "task": name,
         "oracle": oracle,
+        "z_distance": z_distance,
         **default,  # the control at the script's default guidance v = 1.0
         "selected": {s: json.loads((res / f"select-seed{s}.json").read_text())["best"] for s in default["seeds"] if (res / f"select-seed{s}.json").is_file()},
         "controls": sections,  # every guidance strength v run: {"v1.0": ..., "v0.2": ...}

@@ -112,6 +112,11 @@ def real_task_lines(name: str, sec: dict) -> list[str]:
                   "`label-mean` from the teacher's labels only), the control's sampler:", "",
                   "| z | normalized | return | mean length |", "|---|---:|---:|---:|"]
         lines += [f"| {k} | {v['normalized_mean']:.1f} | {v['return_mean']:.0f} ± {v['return_se']:.0f} | {v['length_mean']:.0f} |" for k, v in rows.items()]
+    zd = sec.get("z_distance") or {}
+    if "top_to_bottom_decile" in zd:
+        lines += ["", "Where the inverted z_w lands (teacher seed 0, v 1.0; Euclidean in z): " + "; ".join(
+            f"{k} {zd[f'{k}_z_w_to_top_decile']:.2f} from the oracle's top-decile z, {zd[f'{k}_z_w_to_bottom_decile']:.2f} from the bottom's"
+            for k in ("contrastive", "paper") if f"{k}_z_w_to_top_decile" in zd) + f" (top to bottom decile: {zd['top_to_bottom_decile']:.2f})."]
     return lines
 
 
