@@ -53,6 +53,32 @@ def demo_section() -> dict:
     }
 
 
+def paper_u_section() -> dict:
+    """The demo rerun with the paper arm at the selected u (demo-paper-u0.5-seed<S>, `TAG=-paper-u0.5 EXTRA="--config.sample.u
+    0.5" demo_seeds.sh`): separates the objective and space from u, since the default demo gives the paper arm u = 0.02."""
+    runs = sorted(RESULTS.glob("demo-paper-u0.5-seed*/results.json"))
+    if not runs:
+        return {"status": "not run"}
+    rows = []
+    for path in runs:
+        doc = json.loads(path.read_text())
+        for r in doc["table"]:
+            met = (r["paper"] - r["unadapted"]) >= max(3 * r["paper_se_diff"], 0.5 * (r["oracle"] - r["unadapted"]))
+            rows.append({"seed": doc["config"]["seed"], "user": r["user"], "unadapted": r["unadapted"], "paper_u": doc["config"]["sample"]["u"],
+                         "paper": r["paper"], "paper_se_diff": r["paper_se_diff"], "adapted": r["adapted"], "oracle": r["oracle"],
+                         "paper_criterion": bool(met)})
+    return {"status": "run", "rows": rows, "paper_criterion_met": sum(r["paper_criterion"] for r in rows), "user_seeds": len(rows),
+            "command": 'TAG=-paper-u0.5 EXTRA="--config.sample.u 0.5" experiments/efficacy/demo_seeds.sh'}
+
+
+def paper_u_lines(sec: dict) -> list[str]:
+    lines = [f"The paper's objective at the extension's u (paper arm u = {sec['rows'][0]['paper_u']:g}; `{sec['command']}`): the criterion "
+             f"for {sec['paper_criterion_met']} of {sec['user_seeds']} user-seeds.", "",
+             "| seed | user | unadapted | paper (u 0.5) | adapted | oracle |", "|---:|---|---:|---:|---:|---:|"]
+    lines += [f"| {r['seed']} | {r['user']} | {r['unadapted']:.2f} | {r['paper']:.2f} | {r['adapted']:.2f} | {r['oracle']:.2f} |" for r in sec["rows"]]
+    return lines
+
+
 def file_section(name: str) -> dict:
     """A real-task section written by its own experiment as <name>.json (see experiments/efficacy/README)."""
     path = RESULTS / f"{name}.json"
@@ -134,6 +160,8 @@ def markdown(summary: dict) -> str:
     demo = summary["demo"]
     if demo["status"] == "run":
         lines += [f"## Demo: {demo['criterion_met_seeds']} of {len(demo['seeds'])} seeds meet the criterion", ""] + demo_table(demo) + [""]
+    if summary["demo_paper_u"]["status"] == "run":
+        lines += paper_u_lines(summary["demo_paper_u"]) + [""]
     for k in ("hopper-medium-expert", "walker2d-medium-expert"):
         if summary[k]["status"] == "run":
             lines += real_task_lines(k, summary[k]) + [""]
@@ -147,6 +175,7 @@ def main() -> None:
     summary = {
         "format": "ple_jax.efficacy.summary/1",
         "demo": demo_section(),
+        "demo_paper_u": paper_u_section(),
         "hopper-medium-expert": file_section("hopper-medium-expert"),
         "walker2d-medium-expert": file_section("walker2d-medium-expert"),
         "imitation": file_section("imitation"),
@@ -156,7 +185,8 @@ def main() -> None:
     (RESULTS / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     (RESULTS / "summary.md").write_text(markdown(summary))
     if summary["demo"]["status"] == "run":
-        write_between(ROOT / "docs" / "RESULTS.md", "efficacy demo table", demo_table(summary["demo"]))
+        write_between(ROOT / "docs" / "RESULTS.md", "efficacy demo table",
+                      demo_table(summary["demo"]) + ([""] + paper_u_lines(summary["demo_paper_u"]) if summary["demo_paper_u"]["status"] == "run" else []))
     real = [ln for k in ("hopper-medium-expert", "walker2d-medium-expert") if summary[k]["status"] == "run" for ln in real_task_lines(k, summary[k]) + [""]]
     if real and "<!-- BEGIN efficacy real tasks" in (ROOT / "docs" / "RESULTS.md").read_text():
         write_between(ROOT / "docs" / "RESULTS.md", "efficacy real tasks", real)
