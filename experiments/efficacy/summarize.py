@@ -118,7 +118,7 @@ def real_task_lines(name: str, sec: dict) -> list[str]:
     if sec.get("controls"):
         lines += ["", "PLE against the unadapted planner (PT's scripted teacher, N_query 50; D4RL-normalised score, mean episode length "
                   "over the seed's episodes):", "",
-                  "| guidance v | teacher seed | PLE contrastive-simplex | PLE paper | unadapted | selected β, u | mean length (c-s / paper / unadapted) |",
+                  "| guidance v | teacher seed | PLE contrastive-simplex | PLE paper | unadapted | selected β, u | mean length over the v row's seeds (c-s / paper / unadapted) |",
                   "|---|---:|---:|---:|---:|---|---|"]
         for v, c in sec["controls"].items():
             for i, s in enumerate(c["seeds"]):
