@@ -8,42 +8,10 @@ const state = {
 };
 window.pleState = state; // read by the browser test
 
-const $ = (id) => document.getElementById(id);
-
-// The personal link is http://host:port/#token=…: a fragment never reaches the server in a URL (nor a
-// Referer); it is kept for this tab only (sessionStorage) and sent as a Bearer token. label/access.py.
-function readToken() {
-  const m = location.hash.match(/token=([A-Za-z0-9_-]+)/);
-  if (m) {
-    sessionStorage.setItem("pleToken", m[1]);
-    history.replaceState(null, "", location.pathname + location.search); // out of the address bar and history
-  }
-  return sessionStorage.getItem("pleToken");
-}
-const token = readToken();
-
+// The token, `call`, `setStatus` and `$`: common.js. api: the answer's JSON document.
 async function api(method, path, body) {
-  const opt = { method, headers: {} };
-  if (token) opt.headers["Authorization"] = `Bearer ${token}`;
-  if (body !== undefined) {
-    opt.headers["Content-Type"] = "application/json";
-    opt.body = JSON.stringify(body);
-  }
-  const r = await fetch(path, opt);
-  let doc = {};
-  try { doc = await r.json(); } catch (e) { doc = { error: `HTTP ${r.status}` }; }
-  if (!r.ok) {
-    const err = new Error(doc.error || `HTTP ${r.status}`);
-    err.status = r.status;
-    throw err;
-  }
-  return doc;
-}
-
-function setStatus(id, text, error) {
-  const el = $(id);
-  el.textContent = text;
-  el.classList.toggle("error", !!error);
+  const r = await call(method, path, body);
+  try { return await r.json(); } catch (e) { return { error: `HTTP ${r.status}` }; }
 }
 
 // ----- drawing -----

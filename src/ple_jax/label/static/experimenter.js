@@ -1,43 +1,9 @@
 // ple_jax experimenter page: participants and their links, survey results, exports. Every request carries
-// the experimenter token (from the link's #token=…, kept for this tab only), as the participant page does.
+// the experimenter token (from the link's #token=…, kept for this tab only), as the participant page does
+// (common.js: the token, `call`, `setStatus`).
 "use strict";
 
-const $ = (id) => document.getElementById(id);
-
-function readToken() {
-  const m = location.hash.match(/token=([A-Za-z0-9_-]+)/);
-  if (m) {
-    sessionStorage.setItem("pleToken", m[1]);
-    history.replaceState(null, "", location.pathname + location.search);
-  }
-  return sessionStorage.getItem("pleToken");
-}
-const token = readToken();
-
-async function call(method, path, body) {
-  const opt = { method, headers: {} };
-  if (token) opt.headers["Authorization"] = `Bearer ${token}`;
-  if (body !== undefined) {
-    opt.headers["Content-Type"] = "application/json";
-    opt.body = JSON.stringify(body);
-  }
-  const r = await fetch(path, opt);
-  if (!r.ok) {
-    let msg = `HTTP ${r.status}`;
-    try { msg = (await r.json()).error || msg; } catch (e) { /* not JSON */ }
-    const err = new Error(msg);
-    err.status = r.status;
-    throw err;
-  }
-  return r;
-}
 const api = async (method, path, body) => (await call(method, path, body)).json();
-
-function setStatus(id, text, error) {
-  const el = $(id);
-  el.textContent = text;
-  el.classList.toggle("error", !!error);
-}
 
 function cell(row, text) {
   const td = document.createElement("td");
