@@ -24,20 +24,20 @@ def method_rows(compare_json: Path) -> dict:
     return {r["method"]: r for r in doc["rows"]}, doc
 
 
-def episode_returns(results_json: Path) -> list | None:
-    """Every episode's return [S·E] of a compare method's results file (its one user: the teacher), seed-major; None
-    when the file was not kept (runs before the control stage copied it)."""
+def per_episode(results_json: Path, field: str) -> list | None:
+    """Every episode's `field` ("returns" or "lengths") [S·E] of a compare method's results file (its one user: the
+    teacher), seed-major; None when the file was not kept (runs before the control stage copied it)."""
     if not results_json.is_file():
         return None
     user = next(iter(json.loads(results_json.read_text())["users"].values()))
-    return np.asarray(user["returns"], np.float64).ravel().tolist()
+    return np.asarray(user[field], np.float64).ravel().tolist()
 
 
 def control_section(res: Path, seeds: list[int], tag: str) -> dict:
     """PLE (contrastive-simplex and the paper's objective) against the unadapted planner for one guidance strength:
     per-seed normalized means, mean episode lengths and the paired return differences over every (seed, episode)."""
     ple, paper, diffuser, lengths = [], [], [], {"ple": [], "ple_paper": [], "diffuser": []}
-    per_episode = {"ple": [], "ple_paper": [], "diffuser": []}
+    returns = {"ple": [], "ple_paper": [], "diffuser": []}
     for s in seeds:
         d, pdir = res / f"control-contrastive-seed{s}{tag}", res / f"control-paper-seed{s}{tag}"
         rows, _ = method_rows(d / "compare.json")
@@ -47,11 +47,11 @@ def control_section(res: Path, seeds: list[int], tag: str) -> dict:
         paper.append(prow.get("ple", {}).get("normalized_mean"))
         # the same --seed in both compare calls: episode i of every arm starts from the same state
         for arm, f in (("ple", d / "ple.json"), ("diffuser", d / "diffuser.json"), ("ple_paper", pdir / "ple.json")):
-            per_episode[arm].append(episode_returns(f))
-            lengths[arm].append(episode_lengths(f))
+            returns[arm].append(per_episode(f, "returns"))
+            lengths[arm].append(per_episode(f, "lengths"))
     paired = {}
     for arm in ("ple", "ple_paper"):
-        pairs = [(a, b) for a, b in zip(per_episode[arm], per_episode["diffuser"]) if a is not None and b is not None]
+        pairs = [(a, b) for a, b in zip(returns[arm], returns["diffuser"]) if a is not None and b is not None]
         if pairs:
             paired[f"{arm}_minus_diffuser_return"] = paired_difference(sum((a for a, _ in pairs), []), sum((b for _, b in pairs), []))
     mean_length = {arm: (statistics.mean(x for l in v if l is not None for x in l) if any(l is not None for l in v) else None) for arm, v in lengths.items()}
@@ -59,13 +59,6 @@ def control_section(res: Path, seeds: list[int], tag: str) -> dict:
             "ple_minus_diffuser": (statistics.mean(ple) - statistics.mean(diffuser)) if ple else None,
             "paired_return_difference": paired,  # mean ± s.e. over every (seed, episode), pooled over the seeds
             "mean_episode_length": mean_length}
-
-
-def episode_lengths(results_json: Path) -> list | None:
-    if not results_json.is_file():
-        return None
-    user = next(iter(json.loads(results_json.read_text())["users"].values()))
-    return np.asarray(user["lengths"], np.float64).ravel().tolist()
 
 
 def main() -> None:
