@@ -14,6 +14,13 @@ ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "experiments" / "results" / "efficacy"
 
 
+def meets_criterion(row: dict, arm: str) -> bool:
+    """The issue's criterion for one arm of one demo user (results.json row keys): its gain over the unadapted
+    planner is ≥ 3 s.e. of the paired difference and ≥ half of the unadapted → oracle gap."""
+    gain = row[arm] - row["unadapted"]
+    return gain >= max(3 * row[f"{arm}_se_diff"], 0.5 * (row["oracle"] - row["unadapted"]))
+
+
 def demo_section() -> dict:
     runs = sorted(RESULTS.glob("demo-seed*/results.json"))
     if not runs:
@@ -36,8 +43,7 @@ def demo_section() -> dict:
                                  for u in users),
             "paper_users_3se": sum((u["paper"] - u["unadapted"]) >= 3 * u["paper_se_diff"] for u in users),
             # the same criterion for the paper's objective: ≥ 3 s.e. and ≥ half of the unadapted → oracle gap
-            "paper_users_criterion": sum((u["paper"] - u["unadapted"]) >= max(3 * u["paper_se_diff"], 0.5 * (u["oracle"] - u["unadapted"]))
-                                         for u in users),
+            "paper_users_criterion": sum(meets_criterion(u, "paper") for u in users),
             "command": next((l.split(": ", 1)[1] for l in info if l.startswith("command: ")), None),
             "machine": next((l.split(": ", 1)[1] for l in info if l.startswith("machine: ")), doc["device"]),
         })
@@ -63,7 +69,7 @@ def paper_u_section() -> dict:
     for path in runs:
         doc = json.loads(path.read_text())
         for r in doc["table"]:
-            met = (r["paper"] - r["unadapted"]) >= max(3 * r["paper_se_diff"], 0.5 * (r["oracle"] - r["unadapted"]))
+            met = meets_criterion(r, "paper")
             rows.append({"seed": doc["config"]["seed"], "user": r["user"], "unadapted": r["unadapted"], "paper_u": doc["config"]["sample"]["u"],
                          "paper": r["paper"], "paper_se_diff": r["paper_se_diff"], "adapted": r["adapted"], "oracle": r["oracle"],
                          "paper_criterion": bool(met)})
