@@ -59,13 +59,15 @@ class Pretrain:
         return {} if dims is None else {"model": {"obs_dim": dims[0], "act_dim": dims[1]}}
 
 
+def _recorded_datasets(meta: dict) -> list[str]:
+    """The dataset a run's checkpoint meta records, most specific first: the absolute path `ple-jax pretrain` stores
+    (run.dataset_path), then (runs from before it did) the dataset name fit recorded."""
+    return [p for p in ((meta.get("run") or {}).get("dataset_path"), (meta.get("dataset") or {}).get("name")) if isinstance(p, str) and p]
+
+
 def _stored_dataset(meta: dict) -> str | None:
-    """The dataset a run's checkpoint meta records as an existing file: the absolute path `ple-jax pretrain` stores
-    (run.dataset_path), else (runs from before it did) the dataset name fit recorded, when it is a file from here."""
-    for p in ((meta.get("run") or {}).get("dataset_path"), (meta.get("dataset") or {}).get("name")):
-        if isinstance(p, str) and Path(p).exists():
-            return p
-    return None
+    """The first recorded dataset that exists as a file from here (None: none does)."""
+    return next((p for p in _recorded_datasets(meta) if Path(p).exists()), None)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,7 +114,7 @@ def run_pretrain(c: Pretrain) -> None:
     from ple_jax.pretrain import fit, make_pretrain, run_meta
 
     meta = run_meta(c.run_dir)
-    was = None if meta is None else ((meta.get("run") or {}).get("dataset_path") or (meta.get("dataset") or {}).get("name"))
+    was = None if meta is None else next(iter(_recorded_datasets(meta)), None)
     if c.dataset is None:  # derived_defaults found no dataset
         require(meta is not None, f"--dataset is needed: {c.run_dir} has no checkpoint to continue from")
         raise PleInputError(f"{c.run_dir}: the run's dataset {was!r} (recorded in its checkpoint) is not found; pass --dataset"
