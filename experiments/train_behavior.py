@@ -8,7 +8,7 @@
     python experiments/train_behavior.py --task hopper --steps 600000 --num-evals 25 --num-envs 32 --batch-size 256 \
         --grad-updates-per-step 16 --num-eval-envs 8 --max-wall-s 1500 --out ...      # a CPU-sized run
 
-Defaults are RECIPES[task] (ple_jax.behavior.config); the logic lives in ple_jax.behavior.train_behavior.
+Defaults are SACConfig(**get_task(task).behavior) (the brax recipe with the task's overrides, ple_jax.tasks); the logic lives in ple_jax.behavior.train_behavior.
 """
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from ple_jax.behavior import RECIPES, medium_target_of, train_behavior
+from ple_jax.behavior import SACConfig, medium_target_of, train_behavior
+from ple_jax.tasks import dataset_tasks, get_task
 
 
 def _line(task: str, e: dict) -> str:
@@ -28,7 +29,7 @@ def _line(task: str, e: dict) -> str:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", required=True, choices=sorted(RECIPES))
+    p.add_argument("--task", required=True, choices=sorted(dataset_tasks()))
     p.add_argument("--out", required=True, help="new or empty directory for index.json and snapshots")
     p.add_argument("--steps", type=int, help="env steps (num_timesteps); default: the recipe's")
     p.add_argument("--num-evals", type=int, help="evaluations incl. the one before training; one snapshot each after it")
@@ -47,7 +48,7 @@ def main() -> None:
     overrides = {"num_timesteps": args.steps, "num_evals": args.num_evals, "max_wall_s": args.max_wall_s, "seed": args.seed,
                  "num_envs": args.num_envs, "num_eval_envs": args.num_eval_envs, "batch_size": args.batch_size,
                  "grad_updates_per_step": args.grad_updates_per_step}
-    cfg = RECIPES[args.task].replace(**{k: v for k, v in overrides.items() if v is not None})
+    cfg = SACConfig(**get_task(args.task).behavior).replace(**{k: v for k, v in overrides.items() if v is not None})
     run = train_behavior(args.task, cfg, args.out, progress=lambda e: print(_line(args.task, e), flush=True), resume=args.resume,
                          resume_dir=args.resume_dir, save_replay=not args.no_replay_checkpoint,
                          medium_return=None if args.medium_of is None else medium_target_of(args.medium_of, cfg.medium_fraction))

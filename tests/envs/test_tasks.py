@@ -18,6 +18,7 @@ from ple_jax.envs import (
     step_terms,
     task_config,
 )
+from ple_jax.tasks import get_task
 
 GYM_IDS = {"hopper": "Hopper-v5", "walker2d": "Walker2d-v5", "halfcheetah": "HalfCheetah-v5"}
 SIZES = {"hopper": (11, 3), "walker2d": (17, 6), "halfcheetah": (17, 6)}
@@ -47,11 +48,11 @@ def test_sizes_and_constants_match_gymnasium(pair):
 
 
 def test_registry_names_aliases_and_overrides():
-    assert make_env("half_cheetah").task == make_env("halfcheetah").task
+    assert get_task("half_cheetah").make_env().task == make_env("halfcheetah").task
     env = make_env("hopper", ctrl_cost_weight=0.5, episode_length=200)
     assert env.task.ctrl_cost_weight == 0.5 and env.episode_length == 200
     assert task_config("walker2d").healthy_z_range == (0.8, 2.0)
-    with pytest.raises(ValueError, match="known tasks: halfcheetah, hopper, walker2d, half_cheetah"):
+    with pytest.raises(ValueError, match="known: halfcheetah, hopper, walker2d"):
         make_env("ant")
     with pytest.raises(ValueError, match="unknown keyword"):
         make_env("hopper", ctrl_cost=1.0)

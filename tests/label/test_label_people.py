@@ -9,17 +9,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from ple_jax.label.people import (
-    SimulatedPerson,
-    choose_option,
-    choose_pair,
-    panel,
-    person_utility,
-    standardiser,
-    walker_features,
-    walker_feet,
-)
-from ple_jax.label.render import BodyRenderer, infer_task
+from ple_jax.label.people import choose_option, choose_pair, panel, person_utility, standardiser
+from ple_jax.label.render import BodyRenderer
+from ple_jax.tasks import SimulatedPerson, infer_task
+from ple_jax.tasks.walker2d import walker_features, walker_feet
 from ple_jax.label.simulate import SimulationConfig, run_person
 
 

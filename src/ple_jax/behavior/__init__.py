@@ -1,16 +1,16 @@
 """Behaviour policies for D4RL-style datasets: resumable SAC on the MJX tasks, snapshots, loadable policies.
 
-    run = train_behavior("hopper", RECIPES["hopper"], out_dir, progress=print)   # train.py
+    run = train_behavior("hopper", SACConfig(), out_dir, progress=print)           # train.py
     policy = load_policy(out_dir, "medium", deterministic=False)                   # snapshots.py
     action = jax.jit(policy)(obs, key)                                             # [..., O] -> [..., A]
     stats = make_episode_returns(env, make_policy_fn(net, False), 16)(params, key) # rollout.py
 
-Modules: config (SACConfig, RECIPES, PolicyNetwork), sac (SACProgram: brax sac.train's algorithm with its
+Modules: config (SACConfig, PolicyNetwork), sac (SACProgram: brax sac.train's algorithm with its
 state checkpointed), train (train_behavior), snapshots (format, writer,
 loaders, make_policy_fn), rollout (episode returns on the device).
 """
 
-from ple_jax.behavior.config import RECIPES, PolicyNetwork, SACConfig
+from ple_jax.behavior.config import PolicyNetwork, SACConfig
 from ple_jax.behavior.rollout import EpisodeStats, make_episode_returns
 from ple_jax.behavior.snapshots import (
     FORMAT,
@@ -27,7 +27,6 @@ from ple_jax.behavior.train import BehaviorRun, medium_target_of, train_behavior
 
 __all__ = [
     "FORMAT",
-    "RECIPES",
     "BehaviorRun",
     "EpisodeStats",
     "PolicyNetwork",

@@ -105,12 +105,7 @@ class SACConfig:
         return doc
 
 
-# Brax's training-notebook SAC recipe for hopper: 128 envs, batch 512, 64 gradient updates per
-# env step, lr 6e-4, γ 0.997, reward scaling 30, replay 2^20, prefill 8192. On an H200 it reached return
-# 2554 after 0.74 M env steps and 2811 after 1.46 M. Walker2d and HalfCheetah start from the same recipe
-# (not yet tuned here).
-RECIPES: dict[str, SACConfig] = {
-    "hopper": SACConfig(),
-    "walker2d": SACConfig(),
-    "halfcheetah": SACConfig(),
-}
+# SACConfig()'s defaults are Brax's training-notebook SAC recipe for hopper: 128 envs, batch 512, 64 gradient
+# updates per env step, lr 6e-4, γ 0.997, reward scaling 30, replay 2^20, prefill 8192. On an H200 it reached
+# return 2554 after 0.74 M env steps and 2811 after 1.46 M. A task's own changes to it are its `behavior`
+# overrides (ple_jax.tasks: `SACConfig(**get_task(name).behavior)`); walker2d and halfcheetah have none yet.

@@ -1,6 +1,6 @@
 """Behaviour policies the D4RL way: SAC on our MJX tasks, a snapshot at every evaluation, resumable.
 
-    run = train_behavior("hopper", RECIPES["hopper"], "runs/behavior/hopper", progress=print)
+    run = train_behavior("hopper", SACConfig(), "runs/behavior/hopper", progress=print)
     run = train_behavior("hopper", cfg, "runs/behavior/hopper", resume=True)    # continue a stopped run
     run.index["labels"]       # {'expert': 'step_001966080', 'medium': 'step_000262144', 'final': ...}
     policy = load_policy(run.directory, "medium")

@@ -12,8 +12,9 @@ from typing import Literal
 from ple_jax.config import AdaptConfig, SampleConfig
 from ple_jax.errors import PleInputError, require
 from ple_jax.label.backend import AppConfig
+from ple_jax.tasks import task_names
 
-Task = Literal["auto", "pointmass", "hopper", "walker2d", "halfcheetah"]
+Task = Literal[("auto", *task_names())]  # the registry's names, as tyro's choices
 TOKEN_ENV = "PLE_JAX_LABEL_TOKEN"  # the experimenter token, when it is not made fresh at start
 
 

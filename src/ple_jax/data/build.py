@@ -85,31 +85,19 @@ from flax import struct
 from ple_jax.data.d4rl import describe_d4rl
 from ple_jax.data.scores import d4rl_reference
 from ple_jax.errors import PleInputError, require
+from ple_jax.tasks import REGISTRY, dataset_tasks
 
 BUILDER_VERSION = "ple_jax.data.build/2"  # /2: episodes in per-slot order (unbiased lengths)
-TASKS = ("hopper", "walker2d", "halfcheetah")
+TASKS = dataset_tasks()  # hopper, walker2d, halfcheetah
 KINDS = ("random", "medium", "medium-replay", "medium-expert", "expert")
 DATASETS = tuple(f"{t}-{k}" for t in TASKS for k in KINDS)
 _CHECKOUT_POLICIES = Path(__file__).resolve().parents[3] / "experiments" / "behavior_policies"
 # the committed policies of a source checkout (an editable install), else ./experiments/... of the CWD
 DEFAULT_POLICY_ROOT = _CHECKOUT_POLICIES if _CHECKOUT_POLICIES.is_dir() else Path("experiments/behavior_policies")
 
-# D4RL v2 sizes (transitions) and episode counts (TFDS catalog d4rl_mujoco_<task>/v2-<kind>, train split).
-D4RL_TRANSITIONS = {
-    **{f"{t}-{k}": 1_000_000 for t in TASKS for k in ("random", "medium", "expert")},
-    **{f"{t}-medium-expert": 2_000_000 for t in TASKS},
-    "hopper-medium-replay": 402_000,
-    "walker2d-medium-replay": 302_000,
-    "halfcheetah-medium-replay": 202_000,
-}
-D4RL_EPISODES = {
-    "hopper-random": 45_240, "hopper-medium": 2_187, "hopper-medium-replay": 2_041,
-    "hopper-medium-expert": 3_214, "hopper-expert": 1_028,
-    "walker2d-random": 48_908, "walker2d-medium": 1_191, "walker2d-medium-replay": 1_093,
-    "walker2d-medium-expert": 2_191, "walker2d-expert": 1_001,
-    "halfcheetah-random": 1_000, "halfcheetah-medium": 1_000, "halfcheetah-medium-replay": 202,
-    "halfcheetah-medium-expert": 2_000, "halfcheetah-expert": 1_000,
-}
+# D4RL v2 sizes (transitions) and episode counts per dataset name: each task's `d4rl_sizes` (ple_jax.tasks).
+D4RL_TRANSITIONS = {f"{t}-{k}": n for t in TASKS for k, (n, _) in REGISTRY[t].d4rl_sizes.items()}
+D4RL_EPISODES = {f"{t}-{k}": e for t in TASKS for k, (_, e) in REGISTRY[t].d4rl_sizes.items()}
 
 # (file key, Transition field, dtype), in the order the datasets are created.
 FIELDS = (

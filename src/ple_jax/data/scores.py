@@ -10,26 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 import jax.numpy as jnp
-from flax import struct
 
 from ple_jax.errors import PleInputError, require
+from ple_jax.tasks import REGISTRY, ScoreReference
 from ple_jax.types import Array
 
-
-@struct.dataclass
-class ScoreReference:
-    """Returns that map to score 0 (random) and 100 (expert); source says where they come from."""
-
-    random: float = struct.field(pytree_node=False)
-    expert: float = struct.field(pytree_node=False)
-    source: str = struct.field(pytree_node=False, default="custom")
-
-
-D4RL_REFERENCES: dict[str, ScoreReference] = {
-    "hopper": ScoreReference(random=-20.272305, expert=3234.3, source="d4rl"),
-    "halfcheetah": ScoreReference(random=-280.178953, expert=12135.0, source="d4rl"),
-    "walker2d": ScoreReference(random=1.629008, expert=4592.3, source="d4rl"),
-}
+# each task's `reference` (ple_jax.tasks): hopper, walker2d, halfcheetah
+D4RL_REFERENCES: dict[str, ScoreReference] = {t.name: t.reference for t in REGISTRY.values() if t.reference is not None}
 
 
 def task_name(name: str) -> str:

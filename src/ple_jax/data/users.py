@@ -34,15 +34,15 @@ from ple_jax.data.episodes import gather_segments
 from ple_jax.data.labels import PreferenceLabels
 from ple_jax.data.teacher import QueryPairs
 from ple_jax.errors import require
+from ple_jax.tasks import REGISTRY
 from ple_jax.types import Array, PRNGKey
 
 FeatureFn = Callable[[Array, Array], Array]
 """segment_obs [..., H, S], segment_act [..., H, A] -> features [..., F]."""
 
+# each task's `height` and `forward_velocity` indices (ple_jax.tasks): hopper, walker2d, halfcheetah
 LOCOMOTION_INDICES: dict[str, dict[str, int]] = {
-    "hopper": {"height": 0, "forward_velocity": 5},
-    "walker2d": {"height": 0, "forward_velocity": 8},
-    "halfcheetah": {"height": 0, "forward_velocity": 8},
+    t.name: {"height": t.height, "forward_velocity": t.forward_velocity} for t in REGISTRY.values() if t.forward_velocity is not None
 }
 
 

@@ -15,6 +15,7 @@ from flax import struct
 
 from ple_jax.demo.common import DemoTask
 from ple_jax.envs.pointmass import PointMassEnv
+from ple_jax.tasks.pointmass import velocity_features
 from ple_jax.types import Array
 
 FAMILIES = {
@@ -69,12 +70,9 @@ def controller(c: Controllers, obs: Array, t: Array, dt: float) -> Array:
 
 
 def raw_features(obs: Array, act: Array) -> Array:
-    """obs [..., T, 4] -> [..., 4] = [mean v_x, mean v_y, mean speed, mean heading change per step]."""
-    v = obs[..., 2:4]
-    cross = v[..., :-1, 0] * v[..., 1:, 1] - v[..., :-1, 1] * v[..., 1:, 0]
-    norm = jnp.linalg.norm(v[..., :-1, :], axis=-1) * jnp.linalg.norm(v[..., 1:, :], axis=-1)
-    turning = (cross / jnp.maximum(norm, 1e-3)).mean(-1)
-    return jnp.stack([v[..., 0].mean(-1), v[..., 1].mean(-1), jnp.linalg.norm(v, axis=-1).mean(-1), turning], -1)
+    """obs [..., T, 4] -> [..., 4] = [mean v_x, mean v_y, mean speed, mean heading change per step]
+    (the task's gait features, ple_jax.tasks.pointmass; actions are not read)."""
+    return velocity_features(obs)
 
 
 TASK = DemoTask("pointmass", PointMassEnv, FAMILIES, sample_controllers, controller, raw_features, FEATURES, USERS)

@@ -10,7 +10,7 @@ wrappers (auto-reset, Transition), registry (make_env). Precision against gymnas
 """
 
 from ple_jax.envs.locomotion import LocomotionEnv
-from ple_jax.envs.registry import ALIASES, TASKS, make_env, task_config
+from ple_jax.envs.registry import PHYSICS, make_env, task_config
 from ple_jax.envs.tasks import (
     HALFCHEETAH,
     HOPPER,
@@ -24,10 +24,9 @@ from ple_jax.envs.tasks import (
 from ple_jax.envs.wrappers import FreshAutoResetWrapper, Transition, step_transition
 
 __all__ = [
-    "ALIASES",
     "HALFCHEETAH",
     "HOPPER",
-    "TASKS",
+    "PHYSICS",
     "WALKER2D",
     "FreshAutoResetWrapper",
     "LocomotionEnv",

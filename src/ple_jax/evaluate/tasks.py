@@ -1,6 +1,7 @@
-"""Evaluation tasks by name: the MJX env, its score reference and how to draw it.
+"""Evaluation tasks by name (the records live in ple_jax.tasks): the MJX env, its score reference, the checks
+of a run before any work.
 
-    env = make_task_env("hopper")              # ple_jax.envs.make_env; 'pointmass' -> PointMassEnv
+    env = make_task_env("hopper")              # ple_jax.tasks.get_task("hopper").make_env()
     ref = task_reference("hopper")             # D4RL's, or ScoreReference(random, expert, 'custom')
 """
 
@@ -11,32 +12,16 @@ from pathlib import Path
 from ple_jax import checkpoint as ckpt
 from ple_jax.data.d4rl import D4RLData
 from ple_jax.data.sources import load_dataset
-from ple_jax.data.scores import D4RL_REFERENCES, ScoreReference
-from ple_jax.errors import PleInputError, require
+from ple_jax.errors import require
+from ple_jax.tasks import ScoreReference, get_task, task_names
+from ple_jax.tasks import canonical_name as canonical_task
 
-TASKS = ("hopper", "walker2d", "halfcheetah", "pointmass")
-ALIASES = {"half_cheetah": "halfcheetah", "half-cheetah": "halfcheetah"}
-
-
-def canonical_task(name: str) -> str:
-    """'Hopper', 'half_cheetah' -> 'hopper', 'halfcheetah'; PleInputError listing the known tasks."""
-    key = ALIASES.get(str(name).strip().lower(), str(name).strip().lower())
-    if key not in TASKS:
-        raise PleInputError(f"unknown task {name!r}; known tasks: {', '.join(TASKS)}")
-    return key
+TASKS = task_names()
 
 
 def make_task_env(name: str, **kwargs):
     """The MJX env of an evaluation task (no auto-reset; episode_length = the time limit)."""
-    key = canonical_task(name)
-    # lazy: mujoco / MJX load only when an env is built (task names and references need neither)
-    if key == "pointmass":
-        from ple_jax.envs.pointmass import PointMassEnv
-
-        return PointMassEnv(**kwargs)
-    from ple_jax.envs import make_env
-
-    return make_env(key, **kwargs)
+    return get_task(name).make_env(**kwargs)
 
 
 def episode_length(env) -> int:
@@ -46,17 +31,17 @@ def episode_length(env) -> int:
 def task_reference(name: str, random: float | None = None, expert: float | None = None) -> ScoreReference | None:
     """Returns that map to normalized score 0 / 100: our own when both are given (source 'custom'),
     else D4RL's for hopper / walker2d / halfcheetah, else None (pointmass has no reward to score)."""
-    key = canonical_task(name)
+    task = get_task(name)
     require((random is None) == (expert is None), "score reference: give both random and expert returns, or neither")
     if random is not None:
         require(float(expert) > float(random), f"score reference: expert return {expert} must exceed random return {random}")
         return ScoreReference(random=float(random), expert=float(expert), source="custom")
-    return D4RL_REFERENCES.get(key)
+    return task.reference
 
 
 def view_plane(name: str) -> str:
     """Plane a person looks at: 'xz' (side view) for the walkers, 'xy' (top view) for the point mass."""
-    return "xy" if canonical_task(name) == "pointmass" else "xz"
+    return get_task(name).plane
 
 
 def check_checkpoint_fits_task(checkpoint: Path, model: dict, task: str, env) -> None:

@@ -23,7 +23,8 @@ from ple_jax.config import AdaptConfig, SampleConfig
 from ple_jax.data.episodes import fingerprint  # a labels DB is bound to the dataset its pairs index
 from ple_jax.data.labels import WinnerLoser, to_winner_loser, PreferenceLabels, user_id
 from ple_jax.errors import require
-from ple_jax.label.render import TASKS, BodyRenderer, infer_task
+from ple_jax.label.render import TASKS, BodyRenderer
+from ple_jax.tasks import infer_task
 
 # Built-in survey methods: name -> (u, v) of the guidance formula per row, sharing one compiled sampler.
 # PLE uses the person's (z_w, z_l) and the app's SampleConfig; the unadapted Diffuser is ε(∅) (u = 0,

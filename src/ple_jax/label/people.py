@@ -1,17 +1,11 @@
-"""Simulated people for the labelling app: a written criterion and a linear utility over gait features
-(standardised over the dataset's segments), answering pairs with Bradley–Terry noise through
-`ple_jax.data.users` (linear_user, utility, answer).
-
-Gait features are jittable functions of observations [..., T, S] (gymnasium's obs = [qpos[1:], qvel]):
+"""Simulated people for the labelling app: each task's people (a written criterion and a linear utility over the
+task's gait features, standardised over the dataset's segments; `Task.people` and `Task.gait_features` in
+ple_jax.tasks) answering pairs with Bradley–Terry noise through `ple_jax.data.users` (linear_user, utility, answer).
 
     walker2d     forward speed, torso height, uprightness (−|pitch|), rear-foot height, knee bend,
                  stride rate (hip angular speed), stride length (horizontal distance between the ankles)
     hopper, halfcheetah   forward speed, torso height, uprightness, joint speed
-    pointmass    eastward, northward, speed, anticlockwise turning (demo/pointmass.py)
-
-Walker2d's feet come from planar forward kinematics of gymnasium's walker2d_v5.xml (hip 0.2 below the torso
-centre, thigh 0.45, shin 0.5; rooty turns about +y, the leg joints about −y), checked against
-`mujoco.mj_kinematics` in tests/label/test_people.py.
+    pointmass    eastward, northward, speed, anticlockwise turning
 """
 
 from __future__ import annotations
@@ -24,82 +18,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ple_jax.data.users import SimulatedUser, linear_user, utility
+from ple_jax.data.users import SimulatedUser, answer, linear_user, utility
 from ple_jax.errors import require
+from ple_jax.evaluate.criteria import user_utility_criteria
+from ple_jax.tasks import REGISTRY, SimulatedPerson
 from ple_jax.types import Array
 
 FeatureFn = Callable[[Array], Array]
 """observations [..., T, S] -> features [..., F]."""
 
 
-def walker_feet(obs: Array) -> tuple[Array, Array]:
-    """walker2d obs [..., S] -> ankle positions (x relative to the torso, z), right and left: [..., 2] each."""
-    z, pitch = obs[..., 0], obs[..., 1]
-
-    def down(angle, length):  # a link hanging along −z, turned by `angle` about +y, in (x, z)
-        return -length * jnp.sin(angle), -length * jnp.cos(angle)
-
-    hx, hz = down(pitch, 0.2)
-    out = []
-    for thigh, knee in ((obs[..., 2], obs[..., 3]), (obs[..., 5], obs[..., 6])):
-        a1 = pitch - thigh
-        kx, kz = down(a1, 0.45)
-        ax, az = down(a1 - knee, 0.5)
-        out.append(jnp.stack([hx + kx + ax, z + hz + kz + az], -1))
-    return out[0], out[1]
-
-
-def walker_features(obs: Array) -> Array:
-    """walker2d obs [..., T, 17] -> [..., 7] (see WALKER_FEATURES)."""
-    right, left = walker_feet(obs)
-    rear_z = jnp.where(right[..., 0] < left[..., 0], right[..., 1], left[..., 1])
-    per_step = jnp.stack(
-        [
-            obs[..., 8],
-            obs[..., 0],
-            -jnp.abs(obs[..., 1]),
-            rear_z,
-            0.5 * (jnp.abs(obs[..., 3]) + jnp.abs(obs[..., 6])),
-            0.5 * (jnp.abs(obs[..., 11]) + jnp.abs(obs[..., 14])),
-            jnp.abs(right[..., 0] - left[..., 0]),
-        ],
-        -1,
-    )
-    return per_step.mean(-2)
-
-
-WALKER_FEATURES = ("forward speed", "torso height", "uprightness", "rear foot height", "knee bend", "stride rate", "stride length")
-
-
-def _locomotion(vx: int, first_joint_vel: int) -> FeatureFn:
-    def features(obs: Array) -> Array:
-        return jnp.stack(
-            [obs[..., vx], obs[..., 0], -jnp.abs(obs[..., 1]), jnp.abs(obs[..., first_joint_vel:]).mean(-1)], -1
-        ).mean(-2)
-
-    return features
-
-
-LOCOMOTION_FEATURES = ("forward speed", "torso height", "uprightness", "joint speed")
-
-
-def pointmass_features(obs: Array) -> Array:
-    """obs [..., T, 4] = (x, y, v_x, v_y) -> [..., 4] (demo/pointmass.raw_features)."""
-    from ple_jax.demo.pointmass import raw_features
-
-    return raw_features(obs, obs[..., :0])
-
-
-@dataclasses.dataclass(frozen=True)
-class SimulatedPerson:
-    """A person: name, the criterion they would write, weights [F] over the task's standardised features."""
-
-    name: str
-    criterion: str
-    weights: tuple[float, ...]
-
-    def user(self, temperature: float) -> SimulatedUser:
-        return linear_user(self.weights, temperature)
+def person_user(person: SimulatedPerson, temperature: float) -> SimulatedUser:
+    """The data.users form of a person: u = weights · standardised features, Bradley–Terry temperature T."""
+    return linear_user(person.weights, temperature)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,49 +48,8 @@ class Panel:
         return found[0]
 
 
-def _w(names: tuple[str, ...], **weights: float) -> tuple[float, ...]:
-    key = lambda n: n.replace(" ", "_")
-    unknown = set(weights) - {key(n) for n in names}
-    assert not unknown, unknown
-    return tuple(float(weights.get(key(n), 0.0)) for n in names)
-
-
-_LOCO_PEOPLE = (
-    SimulatedPerson("sprinter", "As fast forward as possible.", _w(LOCOMOTION_FEATURES, forward_speed=1.0)),
-    SimulatedPerson("tall", "Body held high, tall posture.", _w(LOCOMOTION_FEATURES, torso_height=1.0)),
-    SimulatedPerson("upright", "Torso upright, not tilted.", _w(LOCOMOTION_FEATURES, uprightness=1.0)),
-    SimulatedPerson("calm", "Calm, smooth motion with little flailing of the joints.", _w(LOCOMOTION_FEATURES, joint_speed=-1.0)),
-)
-
 PANELS: dict[str, Panel] = {
-    "walker2d": Panel(
-        "walker2d",
-        walker_features,
-        WALKER_FEATURES,
-        (
-            SimulatedPerson("upright", "Body upright and tall while walking forward.", _w(WALKER_FEATURES, uprightness=1.0, torso_height=0.5, forward_speed=0.25)),
-            SimulatedPerson("rear-leg-up", "The rear leg raised high behind the body.", _w(WALKER_FEATURES, rear_foot_height=1.0)),
-            SimulatedPerson("short-fast", "Short, fast strides.", _w(WALKER_FEATURES, stride_rate=1.0, stride_length=-1.0)),
-            SimulatedPerson("crouched", "A low, crouched gait with bent knees.", _w(WALKER_FEATURES, torso_height=-1.0, knee_bend=1.0)),
-        ),
-    ),
-    "hopper": Panel("hopper", _locomotion(5, 8), LOCOMOTION_FEATURES, _LOCO_PEOPLE),
-    "halfcheetah": Panel("halfcheetah", _locomotion(8, 11), LOCOMOTION_FEATURES, _LOCO_PEOPLE),
-    "pointmass": Panel(
-        "pointmass",
-        pointmass_features,
-        ("eastward", "northward", "speed", "anticlockwise turning"),
-        tuple(
-            SimulatedPerson(n, crit[0].upper() + crit[1:] + ".", w)
-            for n, (w, crit) in {
-                "eastbound": ((1.0, 0.0, 0.0, 0.0), "head east"),
-                "westbound": ((-1.0, 0.0, 0.0, 0.0), "head west"),
-                "northbound": ((0.0, 1.0, 0.0, 0.0), "head north"),
-                "dawdler": ((0.0, 0.0, -1.0, 0.0), "move slowly"),
-                "spinner": ((0.0, 0.0, 0.0, 1.0), "turn anticlockwise"),
-            }.items()
-        ),
-    ),
+    t.name: Panel(t.name, t.gait_features, t.gait_feature_names, t.people) for t in REGISTRY.values() if t.people
 }
 
 
@@ -182,11 +72,9 @@ def people_criteria(task: str, names, observations: np.ndarray, lengths: np.ndar
     """Closed-loop scoring of simulated people: an evaluate.Criteria that gives user u (the person named
     names[u]) their own utility (standardised over the dataset's segments, as when they labelled) of the
     executed episodes, averaged over fully-alive `horizon`-step segments."""
-    from ple_jax.evaluate.criteria import user_utility_criteria
-
     p = panel(task)
     people = [p.person(n) for n in names]
-    users = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[q.user(0.0) for q in people])
+    users = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[person_user(q, 0.0) for q in people])
     scaled = standardiser(p.features, observations, lengths, horizon)
     return user_utility_criteria(users, lambda obs, act: scaled(obs), horizon, p.feature_names)
 
@@ -204,8 +92,6 @@ def person_utility(person: SimulatedPerson, scaled: FeatureFn, obs: np.ndarray) 
 
 @functools.partial(jax.jit, static_argnums=(1,))
 def _pair_label(key, scaled: FeatureFn, weights: Array, left: Array, right: Array, temperature: Array, tie_margin: Array) -> Array:
-    from ple_jax.data.users import answer
-
     phi = scaled(jnp.stack([left, right]))
     user = linear_user(weights).replace(temperature=temperature)
     lab = answer(key, user, phi[:1], phi[1:])[0]

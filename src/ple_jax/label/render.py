@@ -20,23 +20,11 @@ import threading
 import mujoco
 import numpy as np
 
-from ple_jax.errors import PleInputError, require
+from ple_jax.errors import require
+from ple_jax.tasks import get_task, task_names
 
-TASKS = ("pointmass", "hopper", "walker2d", "halfcheetah")
+TASKS = task_names()
 LEFT, BODY, RIGHT, MASS = "#3b6fd8", "#333333", "#d8663b", "#22aa77"
-
-
-def _model(task: str) -> tuple[mujoco.MjModel, float]:
-    """(MjModel, seconds per dataset step) of a task."""
-    if task == "pointmass":
-        from ple_jax.envs.pointmass import XML, PointMassEnv
-
-        return mujoco.MjModel.from_xml_string(XML), float(PointMassEnv.frame_skip) * 0.02
-    from ple_jax.envs.registry import task_config
-
-    cfg = task_config(task)
-    m = mujoco.MjModel.from_xml_path(cfg.xml_path)
-    return m, float(m.opt.timestep) * cfg.frame_skip
 
 
 class BodyRenderer:
@@ -45,9 +33,10 @@ class BodyRenderer:
     def __init__(self, task: str):
         require(task in TASKS, f"task must be one of {TASKS}, got {task!r}")
         self.task = task
-        self.model, self.dt = _model(task)
+        self._record = get_task(task)
+        self.model, self.dt = self._record.mj_model()
         self.nq = int(self.model.nq)
-        self.view = "top" if task == "pointmass" else "side"
+        self.view = self._record.view
         self.plane = (0, 1) if self.view == "top" else (0, 2)
         m = self.model
         self.geom_ids = [i for i in range(m.ngeom) if m.geom_type[i] != mujoco.mjtGeom.mjGEOM_PLANE]
@@ -61,15 +50,15 @@ class BodyRenderer:
 
     @property
     def obs_dim(self) -> int:
-        return 4 if self.task == "pointmass" else (self.nq - 1) + int(self.model.nv)
+        return self._record.obs_dim
 
     def geoms(self) -> list[dict]:
         out = []
         for i in self.geom_ids:
             name = mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, i) or f"geom{i}"
-            if self.task == "pointmass":
+            if self.view == "top":
                 color = MASS
-            elif "left" in name or (self.task == "halfcheetah" and name.startswith("f")):  # halfcheetah: front legs
+            elif "left" in name or name.startswith(self._record.front_geoms):  # the near side (halfcheetah: its front leg)
                 color = LEFT
             elif name.startswith(("torso", "head")):
                 color = BODY
@@ -82,7 +71,7 @@ class BodyRenderer:
         """obs [T, S] -> qpos [T, nq] (the root's x integrated from its velocity, starting at x0)."""
         obs = np.asarray(obs, np.float64)
         require(obs.ndim == 2 and obs.shape[1] == self.obs_dim, f"{self.task}: observations must be [T, {self.obs_dim}], got {obs.shape}")
-        if self.task == "pointmass":
+        if self.view == "top":  # qpos = (x, y) = obs[:2]
             return obs[:, :2].copy()
         vx = obs[:, self.nq - 1]
         x = x0 + np.concatenate([[0.0], np.cumsum(vx[:-1]) * self.dt])
@@ -123,16 +112,4 @@ class BodyRenderer:
         return doc
 
 
-def infer_task(obs_dim: int, hints: tuple[str, ...] = ()) -> str:
-    """The task of a dataset from its observation size, or from names (file, checkpoint meta) when 17 is ambiguous."""
-    if obs_dim == 4:
-        return "pointmass"
-    if obs_dim == 11:
-        return "hopper"
-    text = " ".join(hints).lower()
-    if obs_dim == 17:
-        if "walker" in text:
-            return "walker2d"
-        if "cheetah" in text:
-            return "halfcheetah"
-    raise PleInputError(f"cannot tell the task of {obs_dim}-dimensional observations from {hints}; pass --task")
+__all__ = ["BodyRenderer", "TASKS"]

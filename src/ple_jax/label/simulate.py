@@ -16,7 +16,8 @@ import jax
 import numpy as np
 
 from ple_jax.errors import PleInputError, require
-from ple_jax.label.people import SimulatedPerson, choose_option, choose_pair, person_utility
+from ple_jax.label.people import choose_option, choose_pair, person_utility
+from ple_jax.tasks import SimulatedPerson
 
 
 class ApiError(RuntimeError):

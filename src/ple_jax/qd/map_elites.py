@@ -10,7 +10,7 @@ snapshot's). The first population is the snapshot itself plus Gaussian perturbat
 (init_sigma); offspring come from QDax's isoline variation (iso_sigma, line_sigma), as in the QDax
 walker2d examples. Fitness: the episode return of the deterministic policy (tanh of the mean) from a fresh
 initial state. Descriptor: the fraction of alive steps on which each foot touches the ground (ankle height
-from planar forward kinematics of the observation < contact_height; label/people.py's walker_feet, checked
+from planar forward kinematics of the observation < contact_height; ple_jax.tasks.walker2d's walker_feet, checked
 against MuJoCo), QDax's "feet contact" descriptor for walker2d. Grid: grid × grid cells on [0, 1]^2.
 
 Checkpoints (Orbax, ple_jax.checkpoint) of the repertoire every checkpoint_every iterations and at the end;
@@ -35,6 +35,7 @@ import numpy as np
 
 from ple_jax import checkpoint as ckpt
 from ple_jax.errors import require
+from ple_jax.tasks.walker2d import walker_feet
 from ple_jax.types import Array
 
 FORMAT = "ple_jax.qd/1"
@@ -79,9 +80,6 @@ class QDConfig:
 
 def feet_contact(obs: Array, alive: Array, contact_height: float) -> Array:
     """obs [..., T, 17], alive [..., T] (1 on real steps) -> fraction of alive steps each foot touches [..., 2]."""
-    # lazy: cli/qd.py imports QDConfig from this module to parse arguments (a fast `ple-jax qd --help`)
-    from ple_jax.label.people import walker_feet
-
     right, left = walker_feet(obs)
     touch = jnp.stack([right[..., 1] < contact_height, left[..., 1] < contact_height], -1).astype(jnp.float32)  # [..., T, 2]
     n = jnp.maximum(alive.sum(-1), 1.0)[..., None]
