@@ -16,7 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
-from ple_jax.cli.ablate import seed_summary
+from ple_jax.experiments.ablate import seed_summary
 
 
 def main() -> None:

@@ -85,7 +85,7 @@ def test_seed_summary_spread_over_seeds_and_rank_of_loss_against_utility():
     import numpy as np
     import pytest
 
-    from ple_jax.cli.ablate import seed_summary
+    from ple_jax.experiments.ablate import seed_summary
     from ple_jax.errors import PleInputError
 
     z_w, z_l = [[0.0, 0.0], [3.0, 4.0], [0.0, 4.0]], [[0.0, 1.0], [3.0, 4.0], [0.0, 4.0]]  # pairwise |Δz_w|: 5, 4, 3

@@ -8,7 +8,7 @@ import re
 import pytest
 
 from ple_jax.cli import main
-from ple_jax.cli.compare import COLUMNS, format_markdown, format_table
+from ple_jax.experiments.compare import COLUMNS, format_markdown, format_table
 
 
 def bad(capsys, argv, pattern):
