@@ -5,7 +5,7 @@ then `python experiments/identity/compare_runs.py OUT_BEFORE OUT_AFTER`.
 
     PYTHONPATH=src:. python experiments/identity/run_fixture.py runs/identity/after
 """
-import sys, json
+import sys
 from pathlib import Path
 out = Path(sys.argv[1]); out.mkdir(parents=True, exist_ok=True)
 import numpy as np, jax.numpy as jnp

@@ -63,7 +63,7 @@ def use_of_z(pre, prepared, key, segments: int, buckets: int) -> list[dict]:
     """Denoising error of dataset segments under matched / shuffled / null contexts per k bucket -> one dict per
     bucket: k range, the three mean errors, their paired s.e.s, and shuffled − matched relative to shuffled."""
     planner, sched = pre.trainer.planner, pre.trainer.schedule
-    h, s, d_e = planner.cfg.horizon, planner.cfg.obs_dim, planner.cfg.d_e
+    h, s = planner.cfg.horizon, planner.cfg.obs_dim
     k_n = sched.n_steps
     edges = np.linspace(0, k_n, buckets + 1).round().astype(int)
 

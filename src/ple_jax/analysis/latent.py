@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from ple_jax.adapt.inversion import dataset_anchors

@@ -19,7 +19,6 @@ datasets' mean returns, when both exist). Host-side script; the rollouts run on 
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ple_jax.data.episodes import Episodes, from_arrays
+from ple_jax.data.episodes import from_arrays
 
 
 def style_episodes(n_episodes: int = 64, length: int = 48, n_styles: int = 2, seed: int = 0, dt: float = 0.1):

@@ -16,7 +16,6 @@ and answer query pairs with Bradley–Terry noise (data/users.py).
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct

@@ -1,4 +1,4 @@
-"""The configs of the library's experiments (`ple_jax.experiments.compare`, `.ablate`) and their input checks.
+"""The configs of the library's experiments (`ple_jax.experiments.compare`, `.ablate`, `.latent`) and their input checks.
 
 Kept apart from the experiments themselves, which import jax, MJX and every method: the CLI builds its flags from
 these types (`ple-jax compare --help` loads only this module) and runs the experiment when the command runs.
@@ -154,3 +154,53 @@ def check_ablate(c: AblateConfig) -> None:
     require((c.reference_random is None) == (c.reference_expert is None), "give both --reference-random and --reference-expert, or neither")
     c.adapt.replace(n_steps=c.n_adapt).validate()
     c.sample.validate()
+
+
+@dataclasses.dataclass(frozen=True)
+class LatentConfig:
+    """t-SNE of f(τ_full) over dataset episodes coloured by normalized score, with probe numbers."""
+
+    checkpoint: Path
+    dataset: Path
+    out: Path
+    task: str = "auto"
+    """for the score reference: hopper | walker2d | halfcheetah; auto: from the dataset's file name"""
+    max_episodes: int = 1000
+    """episodes drawn (without replacement) when the dataset has more"""
+    min_length: int = 0
+    """skip episodes shorter than this (0: the checkpoint's horizon)"""
+    perplexity: float = 30.0
+    neighbours: int = 10
+    seed: int = 0
+    reference_random: float | None = None
+    reference_expert: float | None = None
+    step: int | None = None
+    loss_batches: int = 16
+    """minibatches (32 pairs each) of the conditioning-sensitivity check"""
+    use_of_z_segments: int = 256
+    """dataset segments per k bucket of the use-of-z check (matched z vs a shuffled z vs ε(∅); ple-jax diagnose's)"""
+
+
+@dataclasses.dataclass(frozen=True)
+class SteerPeopleConfig:
+    """How far z can steer the planner toward each simulated person (analysis/steer.py): plans under f(τ_full) of
+    the episodes the person rates highest / lowest, the person's inverted PLE, a PLE inverted from clean pairs
+    (written as <out>/clean-pairs.json) and the unadapted planner; <out>/oracle-ple.json holds each person's best
+    episode's z as a PLE file."""
+
+    checkpoint: Path
+    dataset: Path
+    labels: Path
+    """simulated people's labels (`ple-jax label-export` of a label-simulate run); user names are people's names"""
+    out: Path
+    task: str = "auto"
+    """the people's panel: walker2d | hopper | halfcheetah | pointmass; auto: from the dataset's file name"""
+    top: int = 8
+    plans: int = 128
+    chain: int = 4
+    seed: int = 0
+    step: int | None = None
+    sample: SampleConfig = SampleConfig(n_steps=10, u=0.02, v=1.0)
+    adapt: AdaptConfig = AdaptConfig(n_steps=300, batch_size=16, chunk_size=100, lr=2e-2)
+    u_values: tuple[float, ...] = ()
+    """extra PLE conditions at these loser weights u (the same inverted z's and v)"""

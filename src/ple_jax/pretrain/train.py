@@ -386,7 +386,7 @@ def fit(
                 ckpt.save(mngr, step, {"state": state, "normalizer": normalizer_payload(normalizer)}, meta)
             if out_of_time:
                 print(f"pretrain: time budget of {time_budget_s:.0f} s spent at step {step} of {cfg.n_steps}"
-                      + (f"; checkpoint saved, run again to continue" if mngr is not None else ""), flush=True)
+                      + ("; checkpoint saved, run again to continue" if mngr is not None else ""), flush=True)
                 break
     finally:
         bar.close()

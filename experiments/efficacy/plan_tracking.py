@@ -1,0 +1,132 @@
+"""Why does the unadapted planner not imitate its data? Split the closed loop into its two parts, on the CPU:
+
+1. inverse dynamics on the dataset's own transitions: R² of ID(s_t, s_{t+1}) against the logged a_t (normalised
+   units, per action dimension) — how well the action model works where it was trained;
+2. closed loop (replan every step): how far the executed next state lands from the plan's next state, against the
+   size of a step (normalised units, alive steps only) — does inverse dynamics carry out the plan? — and how the
+   plans move: the plan's mean forward velocity against the dataset's segments' and the executed velocity.
+
+If the next state lands close to the plan (tracking error ≪ step size) but plans are slow, the diffusion model (not
+the action model) is what averages the gait away; if it lands far, the action model is the gap.
+
+    python experiments/efficacy/plan_tracking.py --checkpoint runs/efficacy/hopper-medium-expert/pretrain \
+        --dataset runs/efficacy/hopper-medium-expert/hopper-medium-expert.hdf5 --task hopper \
+        --out experiments/results/efficacy/hopper-medium-expert/plan_tracking.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ple_jax.checkpoint import write_json_atomic
+from ple_jax.config import SampleConfig
+from ple_jax.data.sources import load_dataset
+from ple_jax.evaluate.agents import diffusion_agent, null_eps_builder
+from ple_jax.pretrain import load_pretrained
+from ple_jax.tasks import get_task
+
+
+def inverse_dynamics_r2(pre, episodes) -> list[float]:
+    """R² per action dimension of ID(s_t, s_{t+1}) against a_t over every logged transition (normalised units)."""
+    s = pre.trainer.planner.cfg.obs_dim
+    obs, act, mask = (np.asarray(x) for x in (episodes.observations, episodes.actions, episodes.mask))
+    keep = (mask[:, :-1] * mask[:, 1:]).astype(bool)
+    o, o2, a = obs[:, :-1][keep], obs[:, 1:][keep], act[:, :-1][keep]
+    norm = pre.normalizer
+    on, an = norm.slice(0, s), norm.slice(s, s + act.shape[-1])
+    pred = jax.jit(pre.trainer.planner.inverse)(pre.params, on.normalize(jnp.asarray(o)), on.normalize(jnp.asarray(o2)))
+    target = np.asarray(an.normalize(jnp.asarray(a)))
+    pred = np.asarray(pred)
+    return (1.0 - ((pred - target) ** 2).mean(0) / target.var(0)).round(4).tolist()
+
+
+def closed_loop(pre, task_name: str, episodes: int, steps: int, sample: SampleConfig, seed: int, bin_steps: int = 50) -> dict:
+    """Replan every step from `episodes` start states; per step, the plan's next state vs the executed one (also per
+    `bin_steps` window of the episode: `by_time`)."""
+    planner = pre.trainer.planner
+    s, vx = planner.cfg.obs_dim, get_task(task_name).forward_velocity
+    env = get_task(task_name).make_env()
+    obs_norm = pre.normalizer.slice(0, s)
+    agent = diffusion_agent(planner, pre.params, pre.trainer.schedule, sample, pre.normalizer, null_eps_builder(planner), 1, name="diffuser")
+    keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
+    state = jax.jit(jax.vmap(env.reset))(keys)
+    carry = agent.init(agent.params, None, state.obs)
+    act = jax.jit(lambda carry, obs, t: agent.act(agent.params, None, carry, obs, t, keys))
+    step = jax.jit(jax.vmap(env.step))
+    alive = np.ones(episodes, bool)
+    track, size, plan_v, exec_v, when, ret = [], [], [], [], [], np.zeros(episodes)
+    for t in range(steps):
+        x = obs_norm.normalize(state.obs)
+        a, carry = act(carry, state.obs, jnp.int32(t))
+        planned = np.asarray(carry.plan[:, 1, :s])
+        plan_raw = np.asarray(obs_norm.unnormalize(carry.plan[:, :, :s]))
+        state = step(state, a)
+        x_next = np.asarray(obs_norm.normalize(state.obs))
+        for i in np.flatnonzero(alive):
+            track.append(float(((x_next[i] - planned[i]) ** 2).mean()))
+            size.append(float(((x_next[i] - np.asarray(x[i])) ** 2).mean()))
+            plan_v.append(float(plan_raw[i, 1:, vx].mean()))
+            exec_v.append(float(np.asarray(state.obs)[i, vx]))
+            when.append(t)
+            ret[i] += float(state.reward[i])
+        alive &= ~np.asarray(state.done, bool)
+        if not alive.any():
+            break
+    track, size, when, plan_v, exec_v = (np.asarray(x) for x in (track, size, when, plan_v, exec_v))
+    bins = [(lo, lo + bin_steps) for lo in range(0, int(when.max()) + 1, bin_steps)]
+    by_time = [{"steps": [lo, hi], "alive": int(((when >= lo) & (when < hi)).sum()),
+                "tracking_over_step": float(track[(when >= lo) & (when < hi)].mean() / size[(when >= lo) & (when < hi)].mean()),
+                "plan_forward_velocity": float(plan_v[(when >= lo) & (when < hi)].mean()),
+                "executed_forward_velocity": float(exec_v[(when >= lo) & (when < hi)].mean())} for lo, hi in bins]
+    return {
+        "episodes": episodes, "steps": steps, "alive_steps": int(track.size), "return_mean": float(ret.mean()),
+        "tracking_mse": float(track.mean()), "step_mse": float(size.mean()), "tracking_over_step": float(track.mean() / size.mean()),
+        "plan_forward_velocity": float(np.mean(plan_v)), "executed_forward_velocity": float(np.mean(exec_v)),
+        "by_time": by_time,
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--dataset", type=Path, required=True)
+    p.add_argument("--task", required=True)
+    p.add_argument("--episodes", type=int, default=8)
+    p.add_argument("--steps", type=int, default=300, help="env steps per episode at most (every alive step is scored)")
+    p.add_argument("--noise-scale", type=float, nargs="+", default=[0.5, 1.0])
+    p.add_argument("--sample-steps", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, required=True)
+    a = p.parse_args()
+    pre = load_pretrained(a.checkpoint)
+    data, _ = load_dataset(a.dataset, pre.trainer.planner.cfg.horizon)
+    ep = data.episodes
+    vx = get_task(a.task).forward_velocity
+    obs, mask = np.asarray(ep.observations), np.asarray(ep.mask).astype(bool)
+    t0 = time.perf_counter()
+    doc = {"command": "python experiments/efficacy/plan_tracking.py " + " ".join(
+               f"--{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in vars(a).items()),
+           "checkpoint_step": pre.step, "inverse_dynamics_r2": inverse_dynamics_r2(pre, ep),
+           "dataset_forward_velocity": float(obs[..., vx][mask].mean()),
+           "dataset_forward_velocity_by_time": [{"steps": [lo, lo + 50], "mean": float(obs[:, lo:lo + 50, vx][mask[:, lo:lo + 50]].mean())}
+                                                for lo in range(0, a.steps, 50) if mask[:, lo:lo + 50].any()],
+           "closed_loop": {}}
+    for n in a.noise_scale:
+        doc["closed_loop"][f"noise{n}"] = closed_loop(pre, a.task, a.episodes, a.steps, SampleConfig(n_steps=a.sample_steps, noise_scale=n), a.seed)
+        print(json.dumps(doc["closed_loop"][f"noise{n}"]), flush=True)
+    doc["wall_s"] = time.perf_counter() - t0
+    doc["machine"] = f"{jax.default_backend()} ({jax.devices()[0]})"
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(a.out, doc)
+    print(json.dumps({k: v for k, v in doc.items() if k != "closed_loop"}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
