@@ -184,6 +184,29 @@ class SampleConfig:
         return self
 
 
+# The config of ple_jax.analysis.diagnose (`ple-jax diagnose --config.*`).
+@dataclasses.dataclass(frozen=True)
+class DiagnoseConfig:
+    """segments: dataset segments per k bucket for the use-of-z check · buckets: ranges of k · restarts: inversion
+    seeds per user · folds: cross-validation folds of each user's decided pairs · u: the loser weight the held-out
+    accuracy scores · seed · adapt: the inversion to diagnose (default: the paper's, as `ple-jax adapt` runs it)."""
+
+    segments: int = 512
+    buckets: int = 4
+    restarts: int = 4
+    folds: int = 5
+    u: float = 0.02
+    seed: int = 0
+    adapt: AdaptConfig = AdaptConfig(n_steps=300, batch_size=16, chunk_size=100, lr=2e-2)
+
+    def validate(self) -> "DiagnoseConfig":
+        require(self.segments >= 2 and self.buckets >= 1, f"segments must be >= 2 and buckets >= 1, got {self.segments}, {self.buckets}")
+        require(self.restarts >= 1 and self.folds >= 2, f"restarts must be >= 1 and folds >= 2, got {self.restarts}, {self.folds}")
+        require(self.u >= 0, f"u must be >= 0, got {self.u}")
+        self.adapt.validate()
+        return self
+
+
 def to_dict(cfg) -> dict:
     """A config as plain JSON-able data (tuples become lists)."""
     return dataclasses.asdict(cfg)

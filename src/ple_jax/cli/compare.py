@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from ple_jax.experiments.configs import CompareConfig
+from ple_jax.experiments.compare_config import CompareConfig
 
 
 @dataclasses.dataclass(frozen=True)

@@ -9,198 +9,20 @@ in MJX, all episodes × seeds × users in one compiled rollout; results JSON, op
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
-from ple_jax.config import SampleConfig, to_dict
-from ple_jax.errors import require
-
-METHODS = ("diffuser", "ple")
-"""Methods this command evaluates from files; the other baselines are evaluated through the Python API
-(ple_jax.evaluate.run_evaluation with the method's agent)."""
+from ple_jax.experiments.configs import EvaluateConfig
 
 
 @dataclasses.dataclass(frozen=True)
-class Evaluate:
+class Evaluate(EvaluateConfig):
     """Evaluate a pretrained checkpoint on an MJX task (hopper, walker2d, halfcheetah, pointmass)."""
-
-    checkpoint: Path
-    task: str
-    out: Path
-    method: str = ""
-    """'ple' (needs --ple) or 'diffuser' (the unadapted planner, ε(∅)); default: ple when --ple is given."""
-    ple: Path | None = None
-    users: tuple[str, ...] = ()
-    """users of the PLE file to evaluate (default: all)"""
-    episodes: int = 10
-    """episodes per seed and user"""
-    seeds: int = 1
-    """number of seeds: first_seed, first_seed + 1, ..."""
-    first_seed: int = 0
-    n_steps: int = 0
-    """env steps per episode (0: the task's time limit, 1000)"""
-    replan_every: int = 1
-    sample: SampleConfig = SampleConfig()
-    chunk_episodes: int = 0
-    """episode rows (seed × episode) per compiled call; 0: all at once"""
-    reference_random: float | None = None
-    """our own return for score 0 (with --reference-expert); default: D4RL's references"""
-    reference_expert: float | None = None
-    expert_policy: Path | None = None
-    """behaviour-policy snapshot directory (ple_jax.behavior): measure random and expert returns on the same episodes"""
-    n_query: int | None = None
-    """recorded in the results (for score-vs-N_query plots)"""
-    people_dataset: Path | None = None
-    """users are simulated people (label/people.py, by name): also score each user's episodes with that person's
-    own utility, its features standardised over this dataset's segments (as when they labelled)"""
-    step: int | None = None
-    """checkpoint step (default: latest)"""
-    gif: Path | None = None
-    """directory for GIFs of the first --gif-episodes episodes of every user"""
-    gif_episodes: int = 1
-    gif_every: int = 0
-    """draw every k-th step (0: about 30 frames per simulated second)"""
-    html: bool = False
-    """also write brax's HTML viewer next to each GIF"""
-    progress: bool = True
-
-
-def _check_static(c: Evaluate) -> str:
-    """Checks that need no files; returns the method name."""
-    from ple_jax.evaluate.tasks import canonical_task
-
-    canonical_task(c.task)
-    method = c.method or ("ple" if c.ple is not None else "diffuser")
-    require(method in METHODS, f"--method: unknown method {method!r}; known methods: {', '.join(METHODS)} "
-            "(other baselines: ple_jax.evaluate.run_evaluation with the method's agent)")
-    require(method != "ple" or c.ple is not None, "--method ple needs --ple FILE (a PLE file from `ple-jax adapt`)")
-    require(c.episodes >= 1 and c.seeds >= 1, f"--episodes and --seeds must be >= 1, got {c.episodes}, {c.seeds}")
-    require(c.n_steps >= 0 and c.chunk_episodes >= 0, "--n-steps and --chunk-episodes must be >= 0")
-    require(c.gif_episodes >= 1 and c.gif_every >= 0, "--gif-episodes must be >= 1 and --gif-every >= 0")
-    require((c.reference_random is None) == (c.reference_expert is None), "give both --reference-random and --reference-expert, or neither")
-    require(c.expert_policy is None or c.reference_random is None, "--expert-policy measures the reference: don't also give --reference-*")
-    require(c.people_dataset is None or method == "ple", "--people-dataset scores a PLE file's users: give --ple")
-    c.sample.validate()
-    return method
 
 
 def run_evaluate(c: Evaluate) -> dict:
-    import jax.numpy as jnp
-    import numpy as np
+    # local: the rollout loads jax programs and MJX; `ple-jax evaluate --help` needs only the config
+    from ple_jax.experiments.evaluate import evaluate_checkpoint
 
-    from ple_jax import checkpoint as ckpt
-    from ple_jax.adapt.io import load_ple
-    from ple_jax.data.labels import user_ids
-    from ple_jax.evaluate.agents import diffusion_agent, null_eps_builder, ple_eps_builder, ple_states, policy_agent
-    from ple_jax.evaluate.results import write_results
-    from ple_jax.evaluate.sweep import EvalConfig, measure_reference, results_from_run, run_evaluation
-    from ple_jax.evaluate.tasks import canonical_task, check_checkpoint_fits_task, make_task_env, task_reference
-    from ple_jax.pretrain import load_pretrained
-
-    method = _check_static(c)
-    task = canonical_task(c.task)
-    env = make_task_env(task)
-    run_dir = Path(c.checkpoint)
-    ck = run_dir / "checkpoints" if (run_dir / "checkpoints").is_dir() else run_dir
-    step, meta = ckpt.read_meta(ckpt.manager(ck, create=False), c.step)
-    require(isinstance(meta.get("model"), dict) and {"obs_dim", "act_dim"} <= set(meta["model"]), f"{ck}/{step}: checkpoint meta has no model sizes")
-    check_checkpoint_fits_task(c.checkpoint, meta["model"], task, env)
-    d_e = int(meta["model"]["d_e"])
-    horizon, variant = int(meta["model"]["horizon"]), meta["model"].get("variant", "states")
-    limit = horizon if variant == "joint" else horizon - 1
-    require(1 <= c.replan_every <= limit, f"--replan-every must be in [1, {limit}] for the checkpoint's horizon {horizon} ({variant} variant), got {c.replan_every}")
-    if method == "ple":
-        ples = load_ple(c.ple, d_e)
-        names = list(c.users) or list(ples)
-        unknown = [n for n in names if n not in ples]
-        require(not unknown, f"{c.ple}: unknown users {unknown}; known: {sorted(ples)}")
-    else:
-        names = ["unadapted"]
-    reference = task_reference(task, c.reference_random, c.reference_expert)
-    expert_fn = None
-    if c.expert_policy is not None:
-        from ple_jax.behavior import snapshots
-
-        expert_fn = snapshots.load_policy(c.expert_policy, "expert", deterministic=True)
-
-    criteria = None
-    if c.people_dataset is not None:
-        from ple_jax.data.sources import load_dataset
-        from ple_jax.label.people import panel, people_criteria
-
-        known = [q.name for q in panel(task).people]
-        require(all(n in known for n in names), f"--people-dataset: users {[n for n in names if n not in known]} are not simulated "
-                f"people of {task}; known: {known}")
-        episodes = load_dataset(c.people_dataset, horizon)[0].episodes
-        criteria = people_criteria(task, names, np.asarray(episodes.observations), np.asarray(episodes.lengths), horizon)
-
-    pre = load_pretrained(c.checkpoint, c.step)
-    planner, norm = pre.trainer.planner, pre.normalizer
-    cfg = EvalConfig(episodes=c.episodes, seeds=tuple(range(c.first_seed, c.first_seed + c.seeds)), n_steps=c.n_steps,
-                     chunk_episodes=c.chunk_episodes, keep_episodes=c.gif_episodes if c.gif else 0, progress=c.progress)
-    if method == "ple":
-        zw = jnp.stack([jnp.asarray(ples[n][0]) for n in names])
-        zl = jnp.stack([jnp.asarray(ples[n][1]) for n in names])
-        states, builder = ple_states(zw, zl, c.sample.u, c.sample.v), ple_eps_builder(planner)
-    else:
-        states, builder = None, null_eps_builder(planner)
-    agent = diffusion_agent(planner, pre.params, pre.trainer.schedule, c.sample, norm, builder, c.replan_every, name=method)
-    if expert_fn is not None:
-        reference = measure_reference(env, policy_agent(expert_fn, name="expert"), cfg.replace(keep_episodes=0))
-        print(f"measured reference: random {reference.random:.1f}, expert {reference.expert:.1f}")
-    # each user's sampling noise keyed by a stable id of its name (as in compare), not by its place in --users / the PLE file
-    run = run_evaluation(env, agent, states, cfg, n_users=len(names) if states is None else None, criteria=criteria,
-                         user_ids=user_ids(names, str(c.ple)))
-    config = {
-        "checkpoint": str(c.checkpoint),
-        "checkpoint_step": pre.step,
-        "model": meta["model"],
-        "diffusion": meta["diffusion"],
-        "dataset": meta.get("dataset"),
-        "sample": to_dict(c.sample),
-        "replan_every": c.replan_every,
-        "ple": None if c.ple is None else str(c.ple),
-        "users": names,
-        "people_dataset": None if c.people_dataset is None else str(c.people_dataset),
-    }
-    doc = results_from_run(run, names, task, method, reference, cfg, config=config, n_query=c.n_query)
-    write_results(c.out, doc)
-    print(format_summary(doc))
-    if criteria is not None:
-        for name, cell in doc["users"].items():
-            u = cell["criteria"]["utility"]
-            print(f"{name:<16} own utility " + ("n/a (no full segment)" if u["mean"] is None else
-                  f"{u['mean']:.2f}" + ("" if u["se"] is None else f" ± {u['se']:.2f}")) + f" over {u['n']} episodes")
-    print(f"results -> {c.out}  ({run.wall_s:.1f} s, compile {run.compile_s:.1f} s, {run.env_steps / max(run.wall_s - run.compile_s, 1e-9):,.0f} env steps/s)")
-    if c.gif is not None:
-        from ple_jax.evaluate.render import render_episode, save_brax_html
-        from ple_jax.evaluate.tasks import view_plane
-
-        tr = run.trajectories
-        every = c.gif_every or max(1, int(round(1.0 / (30 * env.dt))))
-        for i, name in enumerate(names):
-            for e in range(min(c.gif_episodes, tr.qpos.shape[1])):
-                stem = Path(c.gif) / f"{task}_{method}_{name}_seed{cfg.seeds[0]}_ep{e}"
-                ret = float(np.asarray(tr.returns)[i, e])
-                render_episode(env.mj_model, tr.qpos[i, e], stem.with_suffix(".gif"), plane=view_plane(task), every=every, dt=env.dt,
-                               label=f"{name}  return {ret:.0f}", alive=tr.alive[i, e])
-                if c.html:
-                    save_brax_html(env.mj_model, tr.qpos[i, e][: max(int(tr.alive[i, e].sum()), 1)], stem.with_suffix(".html"), every=every)
-        print(f"GIFs -> {c.gif}/")
-    return doc
-
-
-def format_summary(doc: dict) -> str:
-    norm = doc["reference"] is not None
-    lines = [f"{doc['task']} · {doc['method']} · {doc['summary']['episodes']} episodes ({len(doc['seeds'])} seeds × {doc['episodes_per_seed']})",
-             f"{'user':<16} {'normalized':>18} {'return':>20} {'length':>8} {'NaN actions':>12}"]
-    fmt = lambda m, s: "n/a" if m is None else f"{m:.1f} ± {s:.1f}"
-    for name, cell in doc["users"].items():
-        n = fmt(cell["normalized_mean"], cell["normalized_se"]) if norm else "n/a"
-        lines.append(f"{name:<16} {n:>18} {fmt(cell['return_mean'], cell['return_se']):>20} {cell['length_mean']:>8.1f} {cell['nan_actions_total']:>12d}")
-    if norm:
-        s = doc["summary"]
-        lines.append(f"{'all':<16} {fmt(s['normalized_mean'], s['normalized_se']):>18}   (reference: {doc['reference']['source']})")
-    return "\n".join(lines)
+    return evaluate_checkpoint(c)
 
 
 COMMANDS = {"evaluate": (Evaluate, run_evaluate)}

@@ -33,7 +33,7 @@ from ple_jax.evaluate.plots import plot_people_utility
 from ple_jax.evaluate.results import paired_difference, utility_entry, write_results
 from ple_jax.evaluate.sweep import EvalConfig, results_from_run, run_evaluation
 from ple_jax.evaluate.tasks import check_task_run, task_reference
-from ple_jax.experiments.configs import CompareConfig, check_compare
+from ple_jax.experiments.compare_config import CompareConfig, check_compare
 from ple_jax.label.people import people_criteria
 from ple_jax.pretrain import load_pretrained
 

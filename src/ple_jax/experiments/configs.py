@@ -1,4 +1,5 @@
-"""The configs of the library's experiments (`ple_jax.experiments.compare`, `.ablate`, `.latent`) and their input checks.
+"""The configs of the library's experiments (`ple_jax.experiments.ablate`, `.evaluate`, `.diagnose`, `.latent`, `.steer`;
+compare's, which needs the methods' configs, is in compare_config.py) and their input checks.
 
 Kept apart from the experiments themselves, which import jax, MJX and every method: the CLI builds its flags from
 these types (`ple-jax compare --help` loads only this module) and runs the experiment when the command runs.
@@ -9,90 +10,14 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from ple_jax.baselines.dpo import DPOConfig
-from ple_jax.baselines.iql import IQLConfig
-from ple_jax.baselines.preference_transformer import PTConfig
-from ple_jax.baselines.registry import METHOD_NAMES
-from ple_jax.baselines.reward_model import GuidanceConfig, RewardConfig
-from ple_jax.config import AdaptConfig, SampleConfig
+from ple_jax.config import AdaptConfig, DiagnoseConfig, SampleConfig
 from ple_jax.errors import require
 from ple_jax.tasks import canonical_name
 
 PRIORS = ("uniform", "gaussian", "fixed")
-
-
-@dataclasses.dataclass(frozen=True)
-class CompareConfig:
-    """Run every method on one task and N_query and print one table (normalized score, cost per user)."""
-
-    checkpoint: Path
-    dataset: Path
-    task: str
-    out: Path
-    labels: Path | None = None
-    """label file (ple_jax.labels/1) over --dataset; or use --teacher-queries"""
-    teacher_queries: int = 0
-    """without --labels: N pairs from PT's scripted teacher (true rewards; one user 'teacher')"""
-    teacher_seed: int = 0
-    n_query: int = 0
-    """use the first N pairs of every user (nested subsets); 0: all"""
-    users: tuple[str, ...] = ()
-    """users of the label file (default: all)"""
-    allow_dataset_mismatch: bool = False
-    """use a label file whose recorded dataset (its "dataset" fingerprint) is not --dataset"""
-    methods: tuple[str, ...] = METHOD_NAMES
-    n_adapt: int = 5000
-    """updates for ple, guided, dpo and lora (the paper's N_adapt; `ple-jax adapt` defaults to 500 for interactive use)"""
-    episodes: int = 10
-    """evaluation episodes per seed and user"""
-    seeds: int = 1
-    n_steps: int = 0
-    """env steps per episode (0: the task's time limit)"""
-    replan_every: int = 1
-    chunk_episodes: int = 0
-    sample: SampleConfig = SampleConfig()
-    """sampling of every diffusion method (u, v: PLE's guidance)"""
-    adapt: AdaptConfig = AdaptConfig()
-    reward: RewardConfig = RewardConfig()
-    guidance: GuidanceConfig = GuidanceConfig()
-    dpo: DPOConfig = DPOConfig()
-    lora: DPOConfig = DPOConfig(lr=1e-4)
-    lora_rank: int = 8
-    pt: PTConfig = PTConfig()
-    """Preference Transformer (obs/act sizes and query length are taken from the data and labels)"""
-    iql: IQLConfig = IQLConfig()
-    iql_steps: int = 100_000
-    """IQL updates (PT and IQL train 1e6; fewer by default here, recorded in the table)"""
-    reference_random: float | None = None
-    reference_expert: float | None = None
-    step: int | None = None
-    """checkpoint step (default: latest)"""
-    people: bool = False
-    """users of --labels are simulated people (label/people.py, by name): also score each user's executed
-    episodes with that person's own utility (closed loop; the 'people_utility' of each row)"""
-    seed: int = 0
-    """evaluation seed (start states and sampling noise); also the adaptation seed unless --adapt-seed"""
-    adapt_seed: int | None = None
-    """seed of every method's adaptation (PLE's z initialisation, minibatches); default --seed"""
-    progress: bool = True
-
-
-def check_compare(c: CompareConfig) -> None:
-    """Every check of a compare config that needs no file (bad input stops here, before any work)."""
-    canonical_name(c.task)
-    unknown = [m for m in c.methods if m not in METHOD_NAMES]
-    require(not unknown, f"--methods: unknown {unknown}; known methods: {', '.join(METHOD_NAMES)}")
-    require(len(c.methods) > 0 and len(set(c.methods)) == len(c.methods), f"--methods must be distinct and non-empty, got {c.methods}")
-    require((c.labels is None) != (c.teacher_queries == 0), "give exactly one of --labels FILE or --teacher-queries N")
-    require(c.teacher_queries >= 0 and c.n_query >= 0, "--teacher-queries and --n-query must be >= 0")
-    require(c.n_adapt > 0 and c.iql_steps > 0, "--n-adapt and --iql-steps must be > 0")
-    require(c.episodes >= 1 and c.seeds >= 1 and c.n_steps >= 0, "--episodes, --seeds must be >= 1 and --n-steps >= 0")
-    require((c.reference_random is None) == (c.reference_expert is None), "give both --reference-random and --reference-expert, or neither")
-    require(c.iql_steps <= c.iql.chunk_size or c.iql_steps % c.iql.chunk_size == 0,
-            f"--iql-steps={c.iql_steps} must be a multiple of --iql.chunk-size={c.iql.chunk_size} (or at most one chunk)")
-    require(c.pt.n_steps <= c.pt.chunk_size or c.pt.n_steps % c.pt.chunk_size == 0,
-            f"--pt.n-steps={c.pt.n_steps} must be a multiple of --pt.chunk-size={c.pt.chunk_size} (or at most one chunk)")
-    c.sample.validate()
+EVALUATE_METHODS = ("diffuser", "ple")
+"""Methods `evaluate_checkpoint` evaluates from files; the other baselines are evaluated through the Python API
+(ple_jax.evaluate.run_evaluation with the method's agent)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -204,3 +129,80 @@ class SteerPeopleConfig:
     adapt: AdaptConfig = AdaptConfig(n_steps=300, batch_size=16, chunk_size=100, lr=2e-2)
     u_values: tuple[float, ...] = ()
     """extra PLE conditions at these loser weights u (the same inverted z's and v)"""
+
+
+@dataclasses.dataclass(frozen=True)
+class EvaluateConfig:
+    """Evaluate a pretrained checkpoint on an MJX task (hopper, walker2d, halfcheetah, pointmass)."""
+
+    checkpoint: Path
+    task: str
+    out: Path
+    method: str = ""
+    """'ple' (needs --ple) or 'diffuser' (the unadapted planner, ε(∅)); default: ple when --ple is given."""
+    ple: Path | None = None
+    users: tuple[str, ...] = ()
+    """users of the PLE file to evaluate (default: all)"""
+    episodes: int = 10
+    """episodes per seed and user"""
+    seeds: int = 1
+    """number of seeds: first_seed, first_seed + 1, ..."""
+    first_seed: int = 0
+    n_steps: int = 0
+    """env steps per episode (0: the task's time limit, 1000)"""
+    replan_every: int = 1
+    sample: SampleConfig = SampleConfig()
+    chunk_episodes: int = 0
+    """episode rows (seed × episode) per compiled call; 0: all at once"""
+    reference_random: float | None = None
+    """our own return for score 0 (with --reference-expert); default: D4RL's references"""
+    reference_expert: float | None = None
+    expert_policy: Path | None = None
+    """behaviour-policy snapshot directory (ple_jax.behavior): measure random and expert returns on the same episodes"""
+    n_query: int | None = None
+    """recorded in the results (for score-vs-N_query plots)"""
+    people_dataset: Path | None = None
+    """users are simulated people (label/people.py, by name): also score each user's episodes with that person's
+    own utility, its features standardised over this dataset's segments (as when they labelled)"""
+    step: int | None = None
+    """checkpoint step (default: latest)"""
+    gif: Path | None = None
+    """directory for GIFs of the first --gif-episodes episodes of every user"""
+    gif_episodes: int = 1
+    gif_every: int = 0
+    """draw every k-th step (0: about 30 frames per simulated second)"""
+    html: bool = False
+    """also write brax's HTML viewer next to each GIF"""
+    progress: bool = True
+
+
+def check_evaluate(c: EvaluateConfig) -> str:
+    """Checks of an evaluate config that need no files; returns the method name."""
+    canonical_name(c.task)
+    method = c.method or ("ple" if c.ple is not None else "diffuser")
+    require(method in EVALUATE_METHODS, f"--method: unknown method {method!r}; known methods: {', '.join(EVALUATE_METHODS)} "
+            "(other baselines: ple_jax.evaluate.run_evaluation with the method's agent)")
+    require(method != "ple" or c.ple is not None, "--method ple needs --ple FILE (a PLE file from `ple-jax adapt`)")
+    require(c.episodes >= 1 and c.seeds >= 1, f"--episodes and --seeds must be >= 1, got {c.episodes}, {c.seeds}")
+    require(c.n_steps >= 0 and c.chunk_episodes >= 0, "--n-steps and --chunk-episodes must be >= 0")
+    require(c.gif_episodes >= 1 and c.gif_every >= 0, "--gif-episodes must be >= 1 and --gif-every >= 0")
+    require((c.reference_random is None) == (c.reference_expert is None), "give both --reference-random and --reference-expert, or neither")
+    require(c.expert_policy is None or c.reference_random is None, "--expert-policy measures the reference: don't also give --reference-*")
+    require(c.people_dataset is None or method == "ple", "--people-dataset scores a PLE file's users: give --ple")
+    c.sample.validate()
+    return method
+
+
+@dataclasses.dataclass(frozen=True)
+class DiagnoseRunConfig:
+    """Does the planner use z, and does the inversion find a stable, predictive z (JSON + plot)."""
+
+    checkpoint: Path
+    dataset: Path
+    out: Path
+    labels: Path | None = None
+    """a label file (ple_jax.labels/1); without it only the use-of-z check runs"""
+    oracle_ple: Path | None = None
+    """a PLE file whose z_w per user is the reference point (e.g. `ple-jax steer`'s oracle-ple.json)"""
+    config: DiagnoseConfig = DiagnoseConfig()
+    step: int | None = None
