@@ -1,4 +1,5 @@
-"""The configs of the library's experiments (`ple_jax.experiments.ablate`, `.evaluate`, `.diagnose`, `.latent`, `.steer`;
+"""The configs of the library's experiments (`ple_jax.experiments.stages`, `.ablate`, `.evaluate`, `.diagnose`, `.latent`,
+`.steer`;
 compare's, which needs the methods' configs, is in compare_config.py) and their input checks.
 
 Kept apart from the experiments themselves, which import jax, MJX and every method: the CLI builds its flags from
@@ -10,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from ple_jax.config import AdaptConfig, DiagnoseConfig, SampleConfig
+from ple_jax.config import AdaptConfig, DiagnoseConfig, DiffusionConfig, ModelConfig, PretrainConfig, SampleConfig
 from ple_jax.errors import require
 from ple_jax.tasks import canonical_name
 
@@ -206,3 +207,63 @@ class DiagnoseRunConfig:
     """a PLE file whose z_w per user is the reference point (e.g. `ple-jax steer`'s oracle-ple.json)"""
     config: DiagnoseConfig = DiagnoseConfig()
     step: int | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class PretrainRunConfig:
+    """Pretrain a PLE planner on a D4RL-layout dataset; a run dir with checkpoints resumes (`--run-dir R` alone: with its own config and dataset).
+
+    Defaults not given on the command line or in --config-file come from the inputs (derived_defaults): for a new
+    run, model.obs_dim and model.act_dim are the dataset's; when --run-dir holds checkpoints, the dataset, model,
+    diffusion, pretrain, normalizer and seed are the run's own (a different one given is refused, except a new
+    --pretrain.n-steps)."""
+
+    run_dir: Path
+    dataset: Path | None = None
+    """a path or a d4rl:/minari:/ple: name; default: the run's own when --run-dir holds checkpoints"""
+    model: ModelConfig = ModelConfig()
+    """the planner; obs_dim and act_dim default to the dataset's (the run's own when resuming)"""
+    diffusion: DiffusionConfig = DiffusionConfig()
+    pretrain: PretrainConfig = PretrainConfig()
+    normalizer: str = "cdf"
+    """gaussian | cdf | limits: per-feature normalisation before diffusion (Diffuser's is cdf)"""
+    seed: int = 0
+    max_minutes: float | None = None
+    """stop at the next chunk after this much wall time, with a checkpoint; rerun to continue"""
+    progress: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class AdaptRunConfig:
+    """Preference inversion for every user of a label file, in one compiled call.
+
+    Each user's random stream is keyed by a stable id of its name (data.labels.user_id), so a user's z does
+    not change when other users are added to, removed from or reordered in the label file."""
+
+    checkpoint: Path
+    dataset: Path
+    labels: Path
+    out: Path
+    adapt: AdaptConfig = AdaptConfig()
+    max_users_per_call: int | None = None
+    seed: int = 0
+    # Users per resumable group: each finished group is saved under <out>.partial/ (atomic), and a
+    # rerun of the same command after a crash skips the groups already done (results equal to float rounding).
+    resume_group: int = 256
+    allow_dataset_mismatch: bool = False
+    """use a label file whose recorded dataset (its "dataset" fingerprint) is not --dataset"""
+    progress: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class SampleRunConfig:
+    """Generate plans for users of a PLE file from start states of the dataset's episodes."""
+
+    checkpoint: Path
+    ple: Path
+    dataset: Path
+    out: Path
+    users: tuple[str, ...] = ()
+    n: int = 8
+    sample: SampleConfig = SampleConfig()
+    seed: int = 0

@@ -10,7 +10,9 @@ from ple_jax.pretrain.train import (
     prepare_data,
     Pretrained,
     load_pretrained,
+    recorded_datasets,
     run_meta,
+    stored_dataset,
 )
 
-__all__ = ["DivergedError", "PretrainData", "Pretrainer", "TrainState", "fit", "make_pretrain", "prepare_data", "Pretrained", "load_pretrained", "run_meta"]
+__all__ = ["DivergedError", "PretrainData", "Pretrainer", "TrainState", "fit", "make_pretrain", "prepare_data", "Pretrained", "load_pretrained", "recorded_datasets", "run_meta", "stored_dataset"]

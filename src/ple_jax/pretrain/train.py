@@ -406,6 +406,17 @@ def run_meta(run_dir: str | Path) -> dict | None:
     return None if mngr.latest_step() is None else ckpt.read_meta(mngr)[1]
 
 
+def recorded_datasets(meta: dict) -> list[str]:
+    """The dataset a run's checkpoint meta records, most specific first: the absolute path `ple-jax pretrain` stores
+    (run.dataset_path), then (runs from before it did) the dataset name fit recorded."""
+    return [p for p in ((meta.get("run") or {}).get("dataset_path"), (meta.get("dataset") or {}).get("name")) if isinstance(p, str) and p]
+
+
+def stored_dataset(meta: dict) -> str | None:
+    """The first recorded dataset that exists as a file from here (None: none does)."""
+    return next((p for p in recorded_datasets(meta) if Path(p).exists()), None)
+
+
 @dataclasses.dataclass(frozen=True)
 class Pretrained:
     """A finished (or interrupted) pretraining run, ready for adaptation and sampling."""
