@@ -59,7 +59,8 @@ APP_PAIRS = 12
 
 @pytest.fixture(scope="session")
 def backend(toy_files):
-    from ple_jax.label.backend import AppConfig, LabelBackend
+    from ple_jax.label.backend import LabelBackend
+    from ple_jax.label.config import AppConfig
 
     cfg = AppConfig(pairs=APP_PAIRS, adapt=AdaptConfig(n_steps=20, batch_size=8, chunk_size=10, lr=2e-2),
                     sample=SampleConfig(n_steps=4, u=0.02, v=1.0), show=2, chain=2)

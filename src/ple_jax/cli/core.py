@@ -51,8 +51,8 @@ class Sample(SampleRunConfig):
     """Generate plans for users of a PLE file from start states of the dataset's episodes."""
 
 
-# local imports below: each stage loads jax programs; `ple-jax <stage> --help` needs only the configs
 def run_pretrain(c: Pretrain) -> None:
+    # local: each stage loads jax programs; `ple-jax <stage> --help` needs only the configs
     from ple_jax.experiments.stages import pretrain_from_files
 
     pretrain_from_files(c)

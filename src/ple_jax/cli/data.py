@@ -45,6 +45,7 @@ class Info:
 
 
 def run_data(c: Build | Info) -> None:
+    # local: the builder loads MJX and the behaviour policies; `ple-jax data --help` needs only the configs
     from ple_jax.data.build import BuildConfig, build_dataset, dataset_info
 
     if isinstance(c, Info):

@@ -15,6 +15,7 @@ class Demo:
 
 
 def run_demo_cmd(c: Demo) -> None:
+    # local: the demo loads jax programs and MJX; `ple-jax demo --help` needs only its config
     from ple_jax.demo.run import format_table, run_demo
 
     results = run_demo(c.config)

@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import dataclasses
+import logging
 import os
 import socket
 import time
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
+
 from ple_jax.config import AdaptConfig, SampleConfig
 from ple_jax.errors import PleInputError, require
-from ple_jax.label.backend import AppConfig
+from ple_jax.label.config import AppConfig
 from ple_jax.tasks import task_names
 
 Task = Literal[("auto", *task_names())]  # the registry's names, as tyro's choices
@@ -119,12 +122,14 @@ def _read_instructions(path: Path | None) -> str | None:
 
 
 def _experimenter_token() -> str:
+    # local: the app's modules (flask, the planner, MuJoCo) load when a command runs; `--help` needs only the configs
     from ple_jax.label.access import new_token
 
     return os.environ.get(TOKEN_ENV) or new_token()
 
 
 def run_label(c: Label) -> None:
+    # local: the app's modules (flask, the planner, MuJoCo) load when a command runs; `--help` needs only the configs
     from ple_jax.label.access import Access, is_loopback
     from ple_jax.label.backend import LabelBackend
     from ple_jax.label.server import LabelServer, add_participants, check_names, create_app
@@ -174,13 +179,13 @@ def run_label(c: Label) -> None:
 
 
 def run_label_export(c: LabelExport) -> None:
+    # local: the app's modules (flask, the planner, MuJoCo) load when a command runs; `--help` needs only the configs
+    from ple_jax.checkpoint import write_json_atomic
     from ple_jax.label.store import LabelStore
 
     require(Path(c.db).is_file(), f"{c.db}: labels database not found")
     require(c.study or c.instructions is None, "--instructions goes with --study")
     if c.study:
-        from ple_jax.checkpoint import write_json_atomic
-
         doc = LabelStore(c.db).study(_read_instructions(c.instructions))
         write_json_atomic(c.out, doc)
         people = doc["participants"].values()
@@ -192,34 +197,29 @@ def run_label_export(c: LabelExport) -> None:
 
 
 def run_label_simulate(c: LabelSimulate) -> None:
-    import numpy as np
-
+    # local: the app's modules (flask, the planner, MuJoCo) load when a command runs; `--help` needs only the configs
     from ple_jax.checkpoint import write_json_atomic
+    from ple_jax.data.sources import load_dataset
+    from ple_jax.label.access import Access, new_token
+    from ple_jax.label.backend import LabelBackend
     from ple_jax.label.people import panel, standardiser
+    from ple_jax.label.server import LabelServer, create_app
     from ple_jax.label.simulate import HttpClient, SimulationConfig, run_people
+    from ple_jax.label.store import LabelStore
 
     require(c.url is not None or (c.dataset is not None and c.checkpoint is not None),
             "pass --url of a running `ple-jax label`, or --dataset and --checkpoint to start one here")
     require(c.dataset is not None, "--dataset is needed (the people standardise their gait features over it)")
     sim = SimulationConfig(temperature=c.temperature, n_labels=c.n_labels, survey_items=c.survey_items, tie_margin=c.tie_margin, seed=c.seed)
     require(sim.temperature >= 0 and sim.survey_items >= 0, "--temperature and --survey-items must be >= 0")
-    from ple_jax.data.sources import load_dataset
 
     server = store = None
     t0 = time.time()
     if c.url is None:
-        from ple_jax.label.backend import LabelBackend
-        from ple_jax.label.server import LabelServer, create_app
-        from ple_jax.label.store import LabelStore
-
         backend = LabelBackend(c.dataset, c.checkpoint, _app_config(c), c.task)
         db = Path(c.db or Path(c.out).with_suffix(".sqlite"))
         require(not db.exists(), f"{db}: exists; a simulation starts from an empty labels database (remove it or pass another --db)")
         store = LabelStore(db)
-        import logging
-
-        from ple_jax.label.access import Access, new_token
-
         logging.getLogger("werkzeug").setLevel(logging.WARNING)  # no access log line per simulated click
         token = new_token()
         server = LabelServer(create_app(store, backend, Access("tokens", token)), "127.0.0.1", 0).start()

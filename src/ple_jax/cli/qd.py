@@ -56,6 +56,7 @@ class Prune:
 
 
 def run_qd(c: Train | Export | Prune) -> None:
+    # local: MAP-Elites loads QDax, MJX and the policies; `ple-jax qd --help` needs only the configs
     from ple_jax.checkpoint import write_json_atomic
     from ple_jax.qd.map_elites import export_dataset, load_repertoire, plot_coverage, prune_repertoire, train_qd
 

@@ -216,7 +216,7 @@ def load_d4rl(path: str | os.PathLike, horizon: int = 1) -> tuple[D4RLData, Load
 def load_dataset(path: str | os.PathLike, horizon: int) -> tuple[D4RLData, LoadReport]:
     """The dataset a command names, a path or a `d4rl:` / `minari:` / `ple:` name: ple_jax.data.sources.load_dataset
     (a missing plain path is refused as "<path>: dataset file not found"). Imported late: sources imports this module."""
-    from ple_jax.data.sources import load_dataset as load
+    from ple_jax.data.sources import load_dataset as load  # local: sources imports this module
 
     return load(path, horizon)
 

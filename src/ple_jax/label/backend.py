@@ -8,7 +8,6 @@ shapes — a person's pairs are padded to `AppConfig.pairs`, every generation ca
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import threading
 import time
@@ -19,60 +18,24 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ple_jax.config import AdaptConfig, SampleConfig
+from ple_jax.adapt import adapt_users, anchors_for, make_adapt
+from ple_jax.baselines import get_method
+from ple_jax.baselines.base import BaselineData
+from ple_jax.config import SampleConfig
 from ple_jax.data.episodes import fingerprint  # a labels DB is bound to the dataset its pairs index
 from ple_jax.data.labels import WinnerLoser, to_winner_loser, PreferenceLabels, user_id
+from ple_jax.data.sources import load_dataset, resolve_dataset
+from ple_jax.data.teacher import sample_query_pairs
+from ple_jax.diffusion import ple_guided_eps, sample
 from ple_jax.errors import require
+from ple_jax.label.config import METHODS, AppConfig
 from ple_jax.label.render import TASKS, BodyRenderer
+from ple_jax.pretrain import load_pretrained, prepare_data
 from ple_jax.tasks import infer_task
-
-# Built-in survey methods: name -> (u, v) of the guidance formula per row, sharing one compiled sampler.
-# PLE uses the person's (z_w, z_l) and the app's SampleConfig; the unadapted Diffuser is ε(∅) (u = 0,
-# v = −1, evaluate.unadapted_weights). Any other name is a diffusion method of ple_jax.baselines
-# (guided, dpo, lora), adapted on the person's labels at their first survey item after each adaptation.
-METHODS: dict[str, Callable[[SampleConfig], tuple[float, float]]] = {
-    "ple": lambda s: (float(s.u), float(s.v)),
-    "diffuser": lambda s: (0.0, -1.0),
-}
-BASELINES = ("guided", "dpo", "lora")
-
-
-@dataclasses.dataclass(frozen=True)
-class AppConfig:
-    """pairs: query pairs per person · segment_length: steps each side of a pair shows (None: the planner's
-    horizon H; at least H: adaptation uses its ⌊L/H⌋ H-step windows, store.segment_windows; Preference
-    Transformer's people saw 100) · show: trajectories generated after "adapt" · chain: plans chained end to
-    start into each shown trajectory (chain·(H−1)+1 frames) · methods: the survey's blind options · max_text:
-    longest criterion accepted (characters)."""
-
-    pairs: int = 100
-    segment_length: int | None = None
-    adapt: AdaptConfig = AdaptConfig(n_steps=200, batch_size=16, chunk_size=50, lr=2e-2)
-    sample: SampleConfig = SampleConfig(n_steps=10, u=0.02, v=1.0)
-    show: int = 4
-    chain: int = 4
-    methods: tuple[str, ...] = ("ple", "diffuser")
-    seed: int = 0
-    max_text: int = 4000
-
-    def validate(self) -> "AppConfig":
-        require(self.pairs > 0, f"pairs must be > 0, got {self.pairs}")
-        require(self.segment_length is None or self.segment_length > 0, f"segment_length must be > 0, got {self.segment_length}")
-        require(self.show > 0 and self.chain > 0, f"show and chain must be > 0, got {self.show}, {self.chain}")
-        known = tuple(METHODS) + BASELINES
-        unknown = [m for m in self.methods if m not in known]
-        require(not unknown and len(set(self.methods)) == len(self.methods) >= 2 and "ple" in self.methods,
-                f"methods must be 'ple' and ≥ 1 other of {list(known)}, each once, got {list(self.methods)}")
-        require(self.max_text > 0, f"max_text must be > 0, got {self.max_text}")
-        self.adapt.validate()
-        self.sample.validate()
-        return self
-
 
 def make_chain_sampler(pre, cfg: SampleConfig, chain: int):
     """-> generate(z_w, z_l [N, d_e], u, v [N], starts [N, S] raw states, key) -> observations [N, T, S] raw,
     T = chain·(H−1)+1: `chain` PLE-guided plans (one compiled program), each from the previous plan's last state."""
-    from ple_jax.diffusion import ple_guided_eps, sample
 
     planner, schedule, norm = pre.trainer.planner, pre.trainer.schedule, pre.normalizer
     s, h = pre.trainer.model_cfg.obs_dim, pre.trainer.model_cfg.horizon
@@ -129,9 +92,6 @@ class LabelBackend:
                  baselines: dict | None = None):
         """baselines: {name: ple_jax.baselines Method} overriding the registry (default: get_method(name,
         sample=cfg.sample, progress=False), each method's own training config)."""
-        from ple_jax.adapt import anchors_for, make_adapt
-        from ple_jax.data.sources import load_dataset, resolve_dataset
-        from ple_jax.pretrain import load_pretrained, prepare_data
 
         self.cfg = cfg.validate()
         resolve_dataset(dataset)  # a missing dataset stops here, before the checkpoint loads
@@ -173,7 +133,6 @@ class LabelBackend:
         self._baseline_gen: dict[str, Callable] = {}
         self._baseline_state: dict[tuple[int, str], object] = {}  # (adaptation id, method) -> one user's state
         self._segment = functools.lru_cache(maxsize=4096)(self._segment_uncached)
-        from ple_jax.data.teacher import sample_query_pairs
 
         self._pairs = jax.jit(lambda key, lengths, first: sample_query_pairs(key, lengths, self.cfg.pairs, self.segment_length, first))
         self.make_pairs("warmup", 0, 1)  # compiles the sampler (small) before the first person arrives
@@ -207,7 +166,6 @@ class LabelBackend:
         """Preference inversion for one person -> (z_w [d_e], z_l [d_e], final loss, seconds). labels: over the
         planner's horizon (store.segment_windows), at most max_pairs. user_id keys the person's random stream:
         the server passes data.labels.user_id(name), as `ple-jax adapt` does."""
-        from ple_jax.adapt import adapt_users
 
         pairs = pad_pairs(labels, self.max_pairs)
         require(bool(np.asarray(pairs.valid).any()), "label at least one pair left or right (not only can't tell) before adapting")
@@ -273,8 +231,6 @@ class LabelBackend:
 
     def baseline_method(self, name: str):
         if name not in self._baselines:
-            from ple_jax.baselines import get_method
-
             self._baselines[name] = get_method(name, sample=self.cfg.sample, progress=False)
         return self._baselines[name]
 
@@ -283,8 +239,6 @@ class LabelBackend:
         their random stream (user_id: data.labels.user_id of their name)."""
         k = (adaptation_id, name)
         if k not in self._baseline_state:
-            from ple_jax.baselines.base import BaselineData
-
             m = self.baseline_method(name)
             pairs = pad_pairs(labels, self.max_pairs)
             with self._lock:
@@ -296,7 +250,6 @@ class LabelBackend:
     def generate_baseline(self, name: str, state_u, start: np.ndarray, key) -> np.ndarray:
         """A chain of plans of a baseline's ε for one start [S] -> observations [T, S]; the batch is padded
         to `self.rows` like `generate`, so row 0 gets the same initial noise as the built-in methods."""
-        from ple_jax.diffusion import sample
 
         if name not in self._baseline_gen:
             builder = self.baseline_method(name).eps_builder(self.pre)

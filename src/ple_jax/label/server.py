@@ -43,10 +43,11 @@ import numpy as np
 from flask import Flask, Response, jsonify, request, send_from_directory
 from werkzeug.exceptions import HTTPException, RequestEntityTooLarge
 
-from ple_jax.data.labels import user_id
-from ple_jax.errors import PleInputError
+from ple_jax.data.labels import PreferenceLabels, user_id
+from ple_jax.errors import PleInputError, require
 from ple_jax.label.access import Access, Forbidden, Identity, Unauthorized, WrongContentType, WrongHost, new_token, token_hash
 from ple_jax.label.store import CHOICES, SQL_INT, Conflict, LabelStore, NotFound, segment_windows
+from ple_jax.label.survey import plot_png
 
 STATIC = Path(__file__).parent / "static"
 MAX_BODY = 64 * 1024
@@ -172,8 +173,6 @@ def create_app(store: LabelStore, backend, access: Access | None = None, instruc
                 "adapted_labels": 0 if a is None else int(a["n_labels"]), "instructions_read": read}
 
     def labels_of(uid: int, first: int | None = None):
-        from ple_jax.data.labels import PreferenceLabels
-
         shown = store.labelled_pairs(uid, first)
         p = segment_windows(shown, backend.horizon)  # what the planner scores: H-step windows of the segments
         return int(shown["label"].size), PreferenceLabels(
@@ -385,8 +384,6 @@ def create_app(store: LabelStore, backend, access: Access | None = None, instruc
 
     @app.get("/api/survey/plot.png")
     def survey_plot():
-        from ple_jax.label.survey import plot_png
-
         experimenter_only()
         return Response(plot_png(store.survey_results()), mimetype="image/png")
 
@@ -409,8 +406,6 @@ def create_app(store: LabelStore, backend, access: Access | None = None, instruc
 
 def check_names(names) -> None:
     """PleInputError unless every name is a participant name (NAME, whole) and none is given twice."""
-    from ple_jax.errors import require
-
     bad = [n for n in names if not NAME.fullmatch(n)]
     require(not bad, f"participant names {bad}: 1–64 letters, digits, '_', '.', '-', starting with a letter or digit")
     require(len(set(names)) == len(names), f"participant names given twice: {sorted({n for n in names if list(names).count(n) > 1})}")

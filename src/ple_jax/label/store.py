@@ -33,8 +33,10 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
+import jax.numpy as jnp
 import numpy as np
 
+from ple_jax.data.labels import PreferenceLabels, save_labels
 from ple_jax.errors import PleInputError, require
 
 SCHEMA_VERSION = "2"  # 2 adds tokens, undone, instructions_read to 1 (opened in place: only new tables)
@@ -423,10 +425,6 @@ class LabelStore:
         """Write every user's labels as `ple_jax.labels/1` (data/labels.save_labels) with the bound dataset's
         identity (`dataset`), over the planner's horizon (segments longer than it become their H-step windows,
         `segment_windows`); -> {user: n pairs written}."""
-        import jax.numpy as jnp
-
-        from ple_jax.data.labels import PreferenceLabels, save_labels
-
         users = {}
         for name in self.users():
             p = segment_windows(self.labelled_pairs(self.user_id(name)), self.horizon)
