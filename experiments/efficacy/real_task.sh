@@ -15,7 +15,8 @@
 # per fold); BETA and U override. Stage oracle: fixed z from the top / bottom episodes by return (an upper reference)
 # and the teacher's label-mean, each closed loop with the control's sampler (oracle_ple.py; SEEDS default "0").
 # V set: the control's folders get a -v<V> suffix (a guidance variant beside v 1.0); DDIM: imitation's DDIM steps;
-# SAMPLER=ddpm: imitation with DDPM's ancestral sampler over all K steps (file suffix -ddpm) instead of DDIM.
+# SAMPLER=ddpm: imitation with DDPM's ancestral sampler over all K steps (file suffix -ddpm) instead of DDIM; ITAG: a
+# further suffix of the imitation files (e.g. ITAG=-step45000 for the same settings after more pretraining).
 # With $OUT set (a device call), results and the checkpoint go there.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -57,6 +58,7 @@ stage_imitation() {  # the unadapted planner under each sampler setting: does it
   d=${DDIM:-10}; tag=$([ "$d" = 10 ] || echo "-ddim$d")  # DDIM steps: 10 unless DDIM is set (then in the file name)
   sampler="--sample.n-steps $d"
   if [ "${SAMPLER:-ddim}" = ddpm ]; then sampler="--sample.method ddpm"; tag=-ddpm; fi  # ancestral sampling over all K steps
+  tag="$tag${ITAG:-}"  # ITAG: a suffix of the files' names (e.g. -step45000 after more pretraining)
   for n in ${NOISES:-0.5 1.0}; do for r in $REPLANS; do
     $PLE evaluate --checkpoint "$RUN/pretrain" --task "$TASK" --method diffuser --episodes "$EPISODES" --seeds 1 \
       --replan-every "$r" $sampler --sample.noise-scale "$n" --out "$RES/imitation/noise$n-replan$r$tag.json" --no-progress

@@ -17,6 +17,7 @@ from ple_jax.evaluate.results import paired_difference
 
 ROOT = Path(__file__).resolve().parents[2]
 EFF = ROOT / "experiments" / "results" / "efficacy"
+IMITATION_REFERENCE = "noise1.0-replan4"  # the control stage's sampler (real_task.sh NOISE, REPLAN defaults)
 
 
 def method_rows(compare_json: Path) -> dict:
@@ -70,14 +71,22 @@ def main() -> None:
     name = f"{a.task}-medium-expert"
     info = json.loads((res / "data_info.json").read_text()) if (res / "data_info.json").is_file() else {}
     dataset_return = info.get("return_mean", info.get("mean_return"))
-    # imitation: every sampler setting of the unadapted planner
+    # imitation: every sampler setting of the unadapted planner, each paired with the reference setting (the same
+    # evaluation seeds, so episode i of both starts from the same state)
     imitation = {}
+    ref_file = res / "imitation" / f"{IMITATION_REFERENCE}.json"
+    ref = json.loads(ref_file.read_text()) if ref_file.is_file() else None
     for f in sorted((res / "imitation").glob("*.json")):
         doc = json.loads(f.read_text())
         user = next(iter(doc["users"].values()))
         imitation[f.stem] = {"file": str(f.relative_to(ROOT)), "normalized_score": doc["summary"]["normalized_mean"],
                              "return_mean": doc["summary"]["return_mean"], "return_se": doc["summary"]["return_se"],
-                             "length_mean": user["length_mean"], "episodes": doc["summary"]["episodes"]}
+                             "length_mean": user["length_mean"], "episodes": doc["summary"]["episodes"],
+                             "checkpoint_step": doc["config"].get("checkpoint_step")}
+        if ref is not None and f != ref_file and doc["seeds"] == ref["seeds"] and doc["summary"]["episodes"] == ref["summary"]["episodes"]:
+            mine = np.asarray(user["returns"], np.float64).ravel().tolist()
+            theirs = np.asarray(next(iter(ref["users"].values()))["returns"], np.float64).ravel().tolist()
+            imitation[f.stem][f"minus_{IMITATION_REFERENCE}_return"] = paired_difference(mine, theirs)
     controls = {}
     for d in sorted(res.glob("control-contrastive-seed*")):  # control-contrastive-seed<S>[-v<V>]
         seed, _, v = d.name.rsplit("seed", 1)[1].partition("-v")

@@ -117,10 +117,14 @@ def real_task_lines(name: str, sec: dict) -> list[str]:
     """A real task's imitation table (the unadapted planner under each sampler setting against the data's mean
     return) and, once its control stage ran, the paired return differences of PLE against the unadapted planner."""
     lines = [f"### {name}", "", f"Dataset mean return {sec['dataset_return']:.0f}; the unadapted planner (mean ± s.e. over its episodes):", "",
-             "| sampler setting | episodes | return | mean length | % of the data's return |", "|---|---:|---:|---:|---:|"]
+             "| sampler setting | pretraining updates | episodes | return | mean length | % of the data's return | paired Δ return to noise1.0-replan4 |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
     for k, v in sec["imitation"].items():
-        lines.append(f"| {k} | {v['episodes']} | {v['return_mean']:.0f} ± {v['return_se']:.0f} | {v['length_mean']:.0f} | "
-                     f"{v['return_mean'] / sec['dataset_return']:.0%} |")
+        d = v.get("minus_noise1.0-replan4_return")
+        delta = "—" if d is None or d["mean"] is None else f"{d['mean']:+.0f} ± {d['se']:.0f}"
+        step = "—" if v.get("checkpoint_step") is None else f"{v['checkpoint_step']:,}"
+        lines.append(f"| {k} | {step} | {v['episodes']} | {v['return_mean']:.0f} ± {v['return_se']:.0f} | {v['length_mean']:.0f} | "
+                     f"{v['return_mean'] / sec['dataset_return']:.0%} | {delta} |")
     if sec.get("controls"):
         lines += ["", "PLE against the unadapted planner (PT's scripted teacher, N_query 50; D4RL-normalised score, mean episode length "
                   "over the seed's episodes):", "",
