@@ -17,6 +17,8 @@
 # V set: the control's folders get a -v<V> suffix (a guidance variant beside v 1.0); DDIM: imitation's DDIM steps;
 # SAMPLER=ddpm: imitation with DDPM's ancestral sampler over all K steps (file suffix -ddpm) instead of DDIM; ITAG: a
 # further suffix of the imitation files (e.g. ITAG=-step45000 for the same settings after more pretraining).
+# VARIANT=joint: pretrain and evaluate Diffuser's joint variant (states and actions diffused, no inverse dynamics) in
+# $RUN/pretrain-joint; imitation files get a -joint suffix. The later stages use the states variant's run.
 # With $OUT set (a device call), results and the checkpoint go there.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -33,7 +35,9 @@ case "$TASK" in
   walker2d) DIMS="--model.obs-dim 17 --model.act-dim 6" ;;
   *) echo "unknown TASK $TASK (hopper | walker2d)" >&2; exit 2 ;;
 esac
-MODEL="$DIMS --model.horizon 32 --model.dim 32 --model.dim-mults 1 2 4 --model.d-e 16"
+VARIANT=${VARIANT:-states}  # states: diffuse [H, S], actions from inverse dynamics; joint: diffuse [H, S + A] (Diffuser's)
+MODEL="$DIMS --model.horizon 32 --model.dim 32 --model.dim-mults 1 2 4 --model.d-e 16 --model.variant $VARIANT"
+CKPT=$RUN/pretrain$([ "$VARIANT" = states ] || echo "-$VARIANT")  # the joint variant's run beside the states one
 if [ "$SCALE" = cpu ]; then SIZE=${SIZE:-100000}; EPISODES=${EPISODES:-10}; REPLANS=${REPLANS:-4}
 else SIZE=${SIZE:-200000}; EPISODES=${EPISODES:-50}; REPLANS=${REPLANS:-1 4}; fi
 NOISE=${NOISE:-1.0}
@@ -48,19 +52,20 @@ stage_data() {
   $PLE data info "$DATA" 2>/dev/null | grep -v '^Failed to import' > "$RES/data_info.json"
 }
 stage_pretrain() {
-  $PLE pretrain --dataset "$DATA" --run-dir "$RUN/pretrain" $MODEL --diffusion.n-steps 200 \
+  $PLE pretrain --dataset "$DATA" --run-dir "$CKPT" $MODEL --diffusion.n-steps 200 \
     --pretrain.n-steps 1000000 --pretrain.chunk-size 500 --pretrain.checkpoint-every 5000 --pretrain.ema-start 2000 \
     --max-minutes "${PRETRAIN_MINUTES:-6}" --no-progress
-  cp "$RUN/pretrain/metrics.jsonl" "$RES/pretrain_metrics.jsonl"
+  cp "$CKPT/metrics.jsonl" "$RES/pretrain_metrics$([ "$VARIANT" = states ] || echo "-$VARIANT").jsonl"
 }
 stage_imitation() {  # the unadapted planner under each sampler setting: does it reproduce the data's returns?
   mkdir -p "$RES/imitation"
   d=${DDIM:-10}; tag=$([ "$d" = 10 ] || echo "-ddim$d")  # DDIM steps: 10 unless DDIM is set (then in the file name)
   sampler="--sample.n-steps $d"
   if [ "${SAMPLER:-ddim}" = ddpm ]; then sampler="--sample.method ddpm"; tag=-ddpm; fi  # ancestral sampling over all K steps
+  [ "$VARIANT" = states ] || tag="$tag-$VARIANT"
   tag="$tag${ITAG:-}"  # ITAG: a suffix of the files' names (e.g. -step45000 after more pretraining)
   for n in ${NOISES:-0.5 1.0}; do for r in $REPLANS; do
-    $PLE evaluate --checkpoint "$RUN/pretrain" --task "$TASK" --method diffuser --episodes "$EPISODES" --seeds 1 \
+    $PLE evaluate --checkpoint "$CKPT" --task "$TASK" --method diffuser --episodes "$EPISODES" --seeds 1 \
       --replan-every "$r" $sampler --sample.noise-scale "$n" --out "$RES/imitation/noise$n-replan$r$tag.json" --no-progress
   done; done
 }
