@@ -1,7 +1,8 @@
 """Why does the unadapted planner not imitate its data? Split the closed loop into its two parts, on the CPU:
 
 1. inverse dynamics on the dataset's own transitions: R² of ID(s_t, s_{t+1}) against the logged a_t (normalised
-   units, per action dimension) — how well the action model works where it was trained;
+   units, per action dimension) — how well the action model works where it was trained (the joint variant has none:
+   it acts with the plan's own first action);
 2. closed loop (replan every step): how far the executed next state lands from the plan's next state, against the
    size of a step (normalised units, alive steps only) — does inverse dynamics carry out the plan? — and how the
    plans move: the plan's mean forward velocity against the dataset's segments' and the executed velocity.
@@ -33,8 +34,11 @@ from ple_jax.pretrain import load_pretrained
 from ple_jax.tasks import get_task
 
 
-def inverse_dynamics_r2(pre, episodes) -> list[float]:
-    """R² per action dimension of ID(s_t, s_{t+1}) against a_t over every logged transition (normalised units)."""
+def inverse_dynamics_r2(pre, episodes) -> list[float] | None:
+    """R² per action dimension of ID(s_t, s_{t+1}) against a_t over every logged transition (normalised units); None
+    for the joint variant (no inverse dynamics: its actions are diffused with the states)."""
+    if pre.trainer.planner.cfg.variant == "joint":
+        return None
     s = pre.trainer.planner.cfg.obs_dim
     obs, act, mask = (np.asarray(x) for x in (episodes.observations, episodes.actions, episodes.mask))
     keep = (mask[:, :-1] * mask[:, 1:]).astype(bool)
