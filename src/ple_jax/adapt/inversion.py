@@ -53,7 +53,6 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import struct
-from tqdm.auto import tqdm
 
 from ple_jax import rng
 from ple_jax.config import AdaptConfig
@@ -65,6 +64,7 @@ from ple_jax.errors import require
 from ple_jax.models.planner import Planner
 from ple_jax.parallel.memory import device_budget, plan_rows, row_chunks
 from ple_jax.parallel.sharding import mesh_axis, put, row_spec, to_host
+from ple_jax.progress import progress_bar
 from ple_jax.types import Array, Metrics, Params, PRNGKey
 
 PRIORS = ("uniform", "gaussian", "fixed")
@@ -514,7 +514,7 @@ def adapt_users(
     ids_all = np.asarray(user_ids, np.int32)
     n_chunks = -(-cfg.n_steps // cfg.chunk_size)
     states, history = [], []
-    bar = tqdm(total=n_chunks * cfg.chunk_size * u, disable=not progress, desc="adapt", unit="user·step", dynamic_ncols=True)
+    bar = progress_bar(n_chunks * cfg.chunk_size * u, "adapt", "user·step", enabled=progress)
     for idx, n_real in row_chunks(u, plan.chunk.rows_per_call):
         state, data = runner.start(*runner.rows(ids_all[idx], _take(pairs, idx), _take(hyper, idx)))
         hist = []

@@ -33,7 +33,6 @@ from typing import Any, Callable, Protocol, runtime_checkable
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm.auto import tqdm
 
 from flax import struct
 
@@ -41,6 +40,7 @@ from ple_jax.data.episodes import Episodes
 from ple_jax.data.labels import WinnerLoser
 from ple_jax.errors import require
 from ple_jax.pretrain import prepare_data
+from ple_jax.progress import progress_bar
 from ple_jax.types import Array, Params, PRNGKey
 
 
@@ -122,7 +122,7 @@ def run_chunks(
     state = jax.device_put(state, jax.devices()[0])
     hist: dict[str, list[np.ndarray]] = {}
     times = []
-    bar = tqdm(total=n_chunks * chunk_size, disable=not progress, desc=desc, unit="step", dynamic_ncols=True)
+    bar = progress_bar(n_chunks * chunk_size, desc, "step", enabled=progress)
     for _ in range(n_chunks):
         t0 = time.perf_counter()
         state, metrics = chunk(state)

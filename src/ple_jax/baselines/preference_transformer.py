@@ -66,12 +66,12 @@ import flax.linen as nn
 import optax
 from flax import struct
 from jax.flatten_util import ravel_pytree
-from tqdm.auto import tqdm
 
 from ple_jax import rng
 from ple_jax.data.episodes import Episodes, gather_segments
 from ple_jax.data.labels import PreferenceLabels, WinnerLoser
 from ple_jax.errors import require
+from ple_jax.progress import progress_iter
 from ple_jax.types import Array, Metrics, Params, PRNGKey
 
 # ----------------------------------------------------------------------------------------------------
@@ -588,7 +588,7 @@ def _relabel(params: PTParams, episodes: Episodes, window, mode, chunk, progress
     ep_idx = np.concatenate([ep_idx, np.zeros(pad, ep_idx.dtype)]).astype(np.int32)
     t_idx = np.concatenate([t_idx, np.zeros(pad, t_idx.dtype)]).astype(np.int32)
     outs = []
-    for i in tqdm(range(0, m + pad, chunk), desc="pt relabel", disable=not progress):
+    for i in progress_iter(range(0, m + pad, chunk), "pt relabel", "chunk", enabled=progress):
         outs.append(np.asarray(fn(cfg, params.variables, episodes.observations, episodes.actions,
                                   jnp.asarray(ep_idx[i:i + chunk]), jnp.asarray(t_idx[i:i + chunk]), window=window, mode=mode)))
     flat = np.concatenate(outs, axis=-1)[..., :m]

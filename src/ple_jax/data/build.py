@@ -85,6 +85,7 @@ from flax import struct
 from ple_jax.data.d4rl import describe_d4rl
 from ple_jax.data.scores import d4rl_reference
 from ple_jax.errors import PleInputError, require
+from ple_jax.progress import progress_bar
 from ple_jax.tasks import REGISTRY, dataset_tasks
 
 BUILDER_VERSION = "ple_jax.data.build/2"  # /2: episodes in per-slot order (unbiased lengths)
@@ -574,14 +575,12 @@ def build_dataset(
                 "backend": jax.default_backend(), "versions": _versions()}
     sources = {tag: Path(path) for tag, path in (reuse or {}).items()}
 
-    from tqdm.auto import tqdm
-
     partial = out.with_name(out.name + ".partial")
     partial.mkdir(parents=True, exist_ok=True)
     tmp = partial / "assemble.tmp"
     dims = {"observations": (obs_size,), "next_observations": (obs_size,), "actions": (action_size,),
             "rewards": (), "terminals": (), "timeouts": (), "infos/qpos": (nq,), "infos/qvel": (nv,)}
-    bar = tqdm(total=size, desc=name, unit=" transitions", unit_scale=True, disable=not progress, mininterval=2.0)
+    bar = progress_bar(size, name, " transitions", enabled=progress, unit_scale=True, mininterval=2.0)
     try:
         found = []
         for i, (p, doc) in enumerate(zip(parts, part_docs)):  # every part into its own finished file

@@ -20,7 +20,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec as P
-from tqdm.auto import tqdm
 
 from ple_jax.config import SampleConfig
 from ple_jax.diffusion.sampling import ple_guided_eps, sample
@@ -30,6 +29,7 @@ from ple_jax.models.planner import Planner
 from ple_jax.parallel.grid import grid_size
 from ple_jax.parallel.memory import ChunkPlan, device_budget, plan_rows, row_chunks
 from ple_jax.parallel.sharding import mesh_axis, put, to_host
+from ple_jax.progress import progress_iter
 from ple_jax.rng import seed_key
 from ple_jax.types import Array, Params, PRNGKey
 
@@ -137,7 +137,7 @@ def sample_users(
                                     multiple=1 if mesh is None else int(mesh.devices.size))
         plan = SamplePlan(chunk, compiled, time.perf_counter() - t0)
     out = []
-    for idx, n_real in tqdm(row_chunks(n_rows, plan.chunk.rows_per_call), disable=not progress, desc="sample", unit="call"):
+    for idx, n_real in progress_iter(row_chunks(n_rows, plan.chunk.rows_per_call), "sample", "call", enabled=progress):
         out.append(to_host(plan.run(shared, take(idx)))[:n_real])
     plans = np.concatenate(out)
     return (plans, plan) if return_plan else plans

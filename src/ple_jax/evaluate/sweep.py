@@ -23,7 +23,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
-from tqdm.auto import tqdm
 
 from ple_jax.data.scores import ScoreReference, reference_from_returns
 from ple_jax.errors import require
@@ -32,6 +31,7 @@ from ple_jax.evaluate.criteria import Criteria
 from ple_jax.evaluate.results import results_doc, user_summary
 from ple_jax.evaluate.rollout import Trajectories, action_bounds, make_evaluate
 from ple_jax.evaluate.tasks import episode_length
+from ple_jax.progress import progress_bar
 
 
 @struct.dataclass
@@ -160,7 +160,7 @@ def run_evaluation(
     compiled = _compiled(chunk_fn, (env, n_steps, criteria, keep), args)
     compile_s = time.perf_counter() - t0
     outs = []
-    bar = tqdm(total=rows * n_users, disable=not cfg.progress, desc=f"evaluate {agent.name}", unit="episode", dynamic_ncols=True)
+    bar = progress_bar(rows * n_users, f"evaluate {agent.name}", "episode", enabled=cfg.progress)
     try:
         for i in range(n_chunks):
             sl = slice(i * chunk, (i + 1) * chunk)

@@ -25,7 +25,6 @@ import optax
 from flax import struct
 from jax.flatten_util import ravel_pytree
 from tensorboardX import SummaryWriter
-from tqdm.auto import tqdm
 
 from ple_jax import checkpoint as ckpt
 from ple_jax.config import DiffusionConfig, ModelConfig, PretrainConfig, from_dict, to_dict
@@ -47,6 +46,7 @@ from ple_jax.diffusion.schedule import Schedule, cosine_schedule
 from ple_jax.errors import PleInputError, require
 from ple_jax.models.encoder import calibrate_encoder, lift_features
 from ple_jax.models.planner import Planner
+from ple_jax.progress import progress_bar
 from ple_jax.types import Array, Metrics, Params, PRNGKey
 
 
@@ -356,7 +356,7 @@ def fit(
         _truncate_metrics(run_dir / "metrics.jsonl", start)
         log = open(run_dir / "metrics.jsonl", "a")
         board = SummaryWriter(str(run_dir), purge_step=start + 1, filename_suffix=f".step{start:010d}.pid{os.getpid()}")
-    bar = tqdm(total=cfg.n_steps, initial=start, disable=not progress, desc="pretrain", unit="step", dynamic_ncols=True)
+    bar = progress_bar(cfg.n_steps, "pretrain", "step", enabled=progress, initial=start)
     try:
         for i in range(n_chunks):
             if stop_after_chunks is not None and i >= stop_after_chunks:

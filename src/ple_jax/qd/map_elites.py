@@ -35,6 +35,7 @@ import numpy as np
 
 from ple_jax import checkpoint as ckpt
 from ple_jax.errors import require
+from ple_jax.progress import progress_bar
 from ple_jax.tasks.walker2d import walker_feet
 from ple_jax.types import Array
 
@@ -178,7 +179,6 @@ def train_qd(cfg: QDConfig, run_dir: str | Path, progress: bool = True, stop_aft
     stop_after: return after this many iterations of this call, without a checkpoint (tests simulate a crash);
     env: a Brax Env with the task's observation/action sizes instead of our MJX task (tests)."""
     from qdax.core.containers.mapelites_repertoire import MapElitesRepertoire
-    from tqdm.auto import tqdm
 
     cfg = cfg.validate()
     run_dir = Path(run_dir)
@@ -206,7 +206,7 @@ def train_qd(cfg: QDConfig, run_dir: str | Path, progress: bool = True, stop_aft
             _log(log, 0, m, t0)
             ckpt.save(mngr, 0, _payload(rep), meta)
         done = 0
-        bar = tqdm(total=cfg.iterations, initial=start, desc="map-elites", disable=not progress, unit="gen")
+        bar = progress_bar(cfg.iterations, "map-elites", "gen", enabled=progress, initial=start)
         for it in range(start + 1, cfg.iterations + 1):
             rep, emitter_state, m = update(rep, emitter_state, jax.random.fold_in(key0, it + 1))
             bar.update(1)
