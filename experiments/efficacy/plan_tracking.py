@@ -29,7 +29,8 @@ import numpy as np
 from ple_jax.checkpoint import write_json_atomic
 from ple_jax.config import SampleConfig
 from ple_jax.data.sources import load_dataset
-from ple_jax.evaluate.agents import diffusion_agent, null_eps_builder
+from ple_jax.adapt.io import load_ple
+from ple_jax.evaluate.agents import diffusion_agent, null_eps_builder, ple_eps_builder, ple_states
 from ple_jax.pretrain import load_pretrained
 from ple_jax.tasks import get_task
 
@@ -51,18 +52,24 @@ def inverse_dynamics_r2(pre, episodes) -> list[float] | None:
     return (1.0 - ((pred - target) ** 2).mean(0) / target.var(0)).round(4).tolist()
 
 
-def closed_loop(pre, task_name: str, episodes: int, steps: int, sample: SampleConfig, seed: int, bin_steps: int = 50) -> dict:
+def closed_loop(pre, task_name: str, episodes: int, steps: int, sample: SampleConfig, seed: int, bin_steps: int = 50, z=None) -> dict:
     """Replan every step from `episodes` start states; per step, the plan's next state vs the executed one (also per
-    `bin_steps` window of the episode: `by_time`)."""
+    `bin_steps` window of the episode: `by_time`). z: (z_w, z_l) [d_e] each to condition on (PLE guidance with
+    sample.u, sample.v), default the unadapted planner ε(∅)."""
     planner = pre.trainer.planner
     s, vx = planner.cfg.obs_dim, get_task(task_name).forward_velocity
     env = get_task(task_name).make_env()
     obs_norm = pre.normalizer.slice(0, s)
-    agent = diffusion_agent(planner, pre.params, pre.trainer.schedule, sample, pre.normalizer, null_eps_builder(planner), 1, name="diffuser")
+    if z is None:
+        builder, user = null_eps_builder(planner), None
+    else:  # one user's PLE pair, the same for every episode row
+        stacked = ple_states(jnp.asarray(z[0])[None], jnp.asarray(z[1])[None], sample.u, sample.v)  # [1, ...]
+        builder, user = ple_eps_builder(planner), jax.tree_util.tree_map(lambda x: x[0], stacked)
+    agent = diffusion_agent(planner, pre.params, pre.trainer.schedule, sample, pre.normalizer, builder, 1, name="diffuser")
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
     state = jax.jit(jax.vmap(env.reset))(keys)
-    carry = agent.init(agent.params, None, state.obs)
-    act = jax.jit(lambda carry, obs, t: agent.act(agent.params, None, carry, obs, t, keys))
+    carry = agent.init(agent.params, user, state.obs)
+    act = jax.jit(lambda carry, obs, t: agent.act(agent.params, user, carry, obs, t, keys))
     step = jax.jit(jax.vmap(env.step))
     alive = np.ones(episodes, bool)
     track, size, plan_v, exec_v, when, ret = [], [], [], [], [], np.zeros(episodes)
@@ -107,6 +114,10 @@ def main() -> None:
     p.add_argument("--noise-scale", type=float, nargs="+", default=[0.5, 1.0])
     p.add_argument("--sample-steps", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--ple", type=Path, default=None, help="a PLE file: condition on one of its users' z (e.g. oracle_ple.py's top-decile)")
+    p.add_argument("--user", default=None, help="the PLE file's user (default: its first)")
+    p.add_argument("--u", type=float, default=0.5, help="loser weight u of the PLE guidance (with --ple)")
+    p.add_argument("--v", type=float, default=1.0, help="guidance strength v (with --ple)")
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args()
     pre = load_pretrained(a.checkpoint)
@@ -122,8 +133,14 @@ def main() -> None:
            "dataset_forward_velocity_by_time": [{"steps": [lo, lo + 50], "mean": float(obs[:, lo:lo + 50, vx][mask[:, lo:lo + 50]].mean())}
                                                 for lo in range(0, a.steps, 50) if mask[:, lo:lo + 50].any()],
            "closed_loop": {}}
+    z = None
+    if a.ple is not None:
+        ples = load_ple(a.ple, pre.trainer.model_cfg.d_e)
+        doc["ple"] = {"file": str(a.ple), "user": a.user or next(iter(ples)), "u": a.u, "v": a.v}
+        z = ples[doc["ple"]["user"]]
     for n in a.noise_scale:
-        doc["closed_loop"][f"noise{n}"] = closed_loop(pre, a.task, a.episodes, a.steps, SampleConfig(n_steps=a.sample_steps, noise_scale=n), a.seed)
+        cfg = SampleConfig(n_steps=a.sample_steps, noise_scale=n, u=a.u, v=a.v)
+        doc["closed_loop"][f"noise{n}"] = closed_loop(pre, a.task, a.episodes, a.steps, cfg, a.seed, z=z)
         print(json.dumps(doc["closed_loop"][f"noise{n}"]), flush=True)
     doc["wall_s"] = time.perf_counter() - t0
     doc["machine"] = f"{jax.default_backend()} ({jax.devices()[0]})"
