@@ -37,7 +37,8 @@ case "$TASK" in
 esac
 VARIANT=${VARIANT:-states}  # states: diffuse [H, S], actions from inverse dynamics; joint: diffuse [H, S + A] (Diffuser's)
 MODEL="$DIMS --model.horizon 32 --model.dim 32 --model.dim-mults 1 2 4 --model.d-e 16 --model.variant $VARIANT"
-CKPT=$RUN/pretrain$([ "$VARIANT" = states ] || echo "-$VARIANT")  # the joint variant's run beside the states one
+VSUFFIX=$([ "$VARIANT" = states ] || echo "-$VARIANT")  # the joint variant's run, metrics and imitation files: -joint
+CKPT=$RUN/pretrain$VSUFFIX
 if [ "$SCALE" = cpu ]; then SIZE=${SIZE:-100000}; EPISODES=${EPISODES:-10}; REPLANS=${REPLANS:-4}
 else SIZE=${SIZE:-200000}; EPISODES=${EPISODES:-50}; REPLANS=${REPLANS:-1 4}; fi
 NOISE=${NOISE:-1.0}
@@ -55,15 +56,14 @@ stage_pretrain() {
   $PLE pretrain --dataset "$DATA" --run-dir "$CKPT" $MODEL --diffusion.n-steps 200 \
     --pretrain.n-steps 1000000 --pretrain.chunk-size 500 --pretrain.checkpoint-every 5000 --pretrain.ema-start 2000 \
     --max-minutes "${PRETRAIN_MINUTES:-6}" --no-progress
-  cp "$CKPT/metrics.jsonl" "$RES/pretrain_metrics$([ "$VARIANT" = states ] || echo "-$VARIANT").jsonl"
+  cp "$CKPT/metrics.jsonl" "$RES/pretrain_metrics$VSUFFIX.jsonl"
 }
 stage_imitation() {  # the unadapted planner under each sampler setting: does it reproduce the data's returns?
   mkdir -p "$RES/imitation"
   d=${DDIM:-10}; tag=$([ "$d" = 10 ] || echo "-ddim$d")  # DDIM steps: 10 unless DDIM is set (then in the file name)
   sampler="--sample.n-steps $d"
   if [ "${SAMPLER:-ddim}" = ddpm ]; then sampler="--sample.method ddpm"; tag=-ddpm; fi  # ancestral sampling over all K steps
-  [ "$VARIANT" = states ] || tag="$tag-$VARIANT"
-  tag="$tag${ITAG:-}"  # ITAG: a suffix of the files' names (e.g. -step45000 after more pretraining)
+  tag="$tag$VSUFFIX${ITAG:-}"  # ITAG: a suffix of the files' names (e.g. -step45000 after more pretraining)
   for n in ${NOISES:-0.5 1.0}; do for r in $REPLANS; do
     $PLE evaluate --checkpoint "$CKPT" --task "$TASK" --method diffuser --episodes "$EPISODES" --seeds 1 \
       --replan-every "$r" $sampler --sample.noise-scale "$n" --out "$RES/imitation/noise$n-replan$r$tag.json" --no-progress

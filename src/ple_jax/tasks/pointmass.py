@@ -33,7 +33,8 @@ def _model() -> tuple[Any, float]:
 
     from ple_jax.envs.pointmass import XML, PointMassEnv
 
-    return mujoco.MjModel.from_xml_string(XML), float(PointMassEnv.frame_skip) * 0.02
+    m = mujoco.MjModel.from_xml_string(XML)
+    return m, float(m.opt.timestep) * PointMassEnv.frame_skip
 
 
 _PEOPLE = {
