@@ -45,6 +45,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import time
 from typing import Any, Callable
 
 import flax.linen as nn
@@ -64,7 +65,7 @@ from ple_jax.errors import require
 from ple_jax.models.planner import Planner
 from ple_jax.parallel.memory import device_budget, plan_rows, row_chunks
 from ple_jax.parallel.sharding import mesh_axis, put, row_spec, to_host
-from ple_jax.progress import progress_bar
+from ple_jax.progress import host_loop, progress_bar
 from ple_jax.types import Array, Metrics, Params, PRNGKey
 
 PRIORS = ("uniform", "gaussian", "fixed")
@@ -458,8 +459,6 @@ def plan_adapt(
     the argument, else cfg.memory_budget_bytes, else ple_jax.parallel.memory.device_budget()) and
     compile the step-chunk at that size. With a mesh, sizes are multiples of its device count and
     the budget is per device."""
-    import time
-
     cfg = adapter.cfg
     u = int(np.shape(user_ids)[0])
     hyper = default_hyper(cfg, u) if hyper is None else hyper
@@ -517,14 +516,11 @@ def adapt_users(
     bar = progress_bar(n_chunks * cfg.chunk_size * u, "adapt", "user·step", enabled=progress)
     for idx, n_real in row_chunks(u, plan.chunk.rows_per_call):
         state, data = runner.start(*runner.rows(ids_all[idx], _take(pairs, idx), _take(hyper, idx)))
-        hist = []
-        for _ in range(n_chunks):
-            state, metrics = plan.run_chunk(state, runner.params, data, runner.key)
-            hist.append(to_host(metrics["adapt/loss"])[:n_real])
-            bar.update(cfg.chunk_size * n_real)
-            bar.set_postfix(loss=f"{float(np.mean(hist[-1])):.4f}")
-        states.append(jax.tree_util.tree_map(lambda a: a[:n_real] if np.ndim(a) else a, to_host(state)))
-        history.append(np.stack(hist))
+        end = host_loop(lambda st: plan.run_chunk(st, runner.params, data, runner.key), state, n_chunks, bar,
+                        units_per_chunk=cfg.chunk_size * n_real, fetch=to_host, close_bar=False,
+                        postfix=lambda m: {"loss": f"{float(np.mean(m['adapt/loss'][:n_real])):.4f}"})
+        states.append(jax.tree_util.tree_map(lambda a: a[:n_real] if np.ndim(a) else a, to_host(end.state)))
+        history.append(np.stack([m["adapt/loss"][:n_real] for m in end.metrics]))
     bar.close()
     cat = lambda *xs: np.concatenate(xs) if np.ndim(xs[0]) else xs[0]
     merged = jax.tree_util.tree_map(cat, *states)

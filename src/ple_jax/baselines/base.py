@@ -27,7 +27,6 @@ chunk includes compilation), so cost per user in seconds can be read from the st
 from __future__ import annotations
 
 import dataclasses
-import time
 from typing import Any, Callable, Protocol, runtime_checkable
 
 import jax
@@ -40,7 +39,7 @@ from ple_jax.data.episodes import Episodes
 from ple_jax.data.labels import WinnerLoser
 from ple_jax.errors import require
 from ple_jax.pretrain import prepare_data
-from ple_jax.progress import progress_bar
+from ple_jax.progress import host_loop, progress_bar
 from ple_jax.types import Array, Params, PRNGKey
 
 
@@ -120,21 +119,11 @@ def run_chunks(
     # chunk's outputs are committed, and jit compiles the chunk once per argument placement (measured:
     # the second chunk recompiled, doubling compile time, before this line).
     state = jax.device_put(state, jax.devices()[0])
-    hist: dict[str, list[np.ndarray]] = {}
-    times = []
-    bar = progress_bar(n_chunks * chunk_size, desc, "step", enabled=progress)
-    for _ in range(n_chunks):
-        t0 = time.perf_counter()
-        state, metrics = chunk(state)
-        metrics = jax.tree_util.tree_map(np.asarray, metrics)  # blocks until the chunk is done
-        times.append(time.perf_counter() - t0)
-        for name, v in metrics.items():
-            hist.setdefault(name, []).append(v if per_step else v[None])
-        bar.update(chunk_size)
-        first = next(iter(metrics.values()), None)
-        if first is not None:
-            bar.set_postfix({next(iter(metrics)).split("/")[-1]: f"{float(np.mean(first)):.4f}"})
-    bar.close()
+    first = lambda m: {k.split("/")[-1]: f"{float(np.mean(v)):.4f}" for k, v in list(m.items())[:1]}
+    end = host_loop(chunk, state, n_chunks, progress_bar(n_chunks * chunk_size, desc, "step", enabled=progress),
+                    units_per_chunk=chunk_size, postfix=first)
+    state, times = end.state, end.chunk_s
+    hist = {name: [m[name] if per_step else m[name][None] for m in end.metrics] for name in (end.metrics[0] if end.metrics else {})}
     out = {name: np.concatenate(v, axis=0).T for name, v in hist.items()}  # [U, T]
     out["time/chunk_s"] = np.broadcast_to(np.asarray(times, np.float64), (n_users, n_chunks)).copy()
     return state, out

@@ -46,7 +46,7 @@ from ple_jax.diffusion.schedule import Schedule, cosine_schedule
 from ple_jax.errors import PleInputError, require
 from ple_jax.models.encoder import calibrate_encoder, lift_features
 from ple_jax.models.planner import Planner
-from ple_jax.progress import progress_bar
+from ple_jax.progress import host_loop, progress_bar
 from ple_jax.types import Array, Metrics, Params, PRNGKey
 
 
@@ -356,43 +356,41 @@ def fit(
         _truncate_metrics(run_dir / "metrics.jsonl", start)
         log = open(run_dir / "metrics.jsonl", "a")
         board = SummaryWriter(str(run_dir), purge_step=start + 1, filename_suffix=f".step{start:010d}.pid{os.getpid()}")
-    bar = progress_bar(cfg.n_steps, "pretrain", "step", enabled=progress, initial=start)
+
+    def after_chunk(i: int, state: TrainState, metrics: dict, out_of_time: bool) -> None:
+        metrics = {k: float(v) for k, v in metrics.items()}
+        step = int(state.step)
+        if not all(math.isfinite(v) for v in metrics.values()):
+            bad = sorted(k for k, v in metrics.items() if not math.isfinite(v))
+            tensors = nonfinite_leaves({"params": state.params})
+            last = mngr.latest_step() if mngr is not None else None
+            raise DivergedError(
+                f"pretrain diverged in the chunk ending at step {step}: non-finite {bad}; "
+                f"non-finite tensors: {tensors[:5] + (['...'] if len(tensors) > 5 else []) or 'none (the loss only)'}; "
+                f"last good checkpoint: {last} (kept)"
+            )
+        if log is not None:
+            log.write(json.dumps({"step": step, **metrics}) + "\n")
+            log.flush()
+            for k, v in metrics.items():
+                board.add_scalar(k, v, step)
+            board.flush()
+        if mngr is not None and (step % cfg.checkpoint_every == 0 or step >= cfg.n_steps or out_of_time):
+            ckpt.save(mngr, step, {"state": state, "normalizer": normalizer_payload(normalizer)}, meta)
+
     try:
-        for i in range(n_chunks):
-            if stop_after_chunks is not None and i >= stop_after_chunks:
-                break
-            state, metrics = chunk(state, data, train_key)
-            metrics = {k: float(v) for k, v in metrics.items()}
-            step = int(state.step)
-            if not all(math.isfinite(v) for v in metrics.values()):
-                bad = sorted(k for k, v in metrics.items() if not math.isfinite(v))
-                tensors = nonfinite_leaves({"params": state.params})
-                last = mngr.latest_step() if mngr is not None else None
-                raise DivergedError(
-                    f"pretrain diverged in the chunk ending at step {step}: non-finite {bad}; "
-                    f"non-finite tensors: {tensors[:5] + (['...'] if len(tensors) > 5 else []) or 'none (the loss only)'}; "
-                    f"last good checkpoint: {last} (kept)"
-                )
-            bar.update(step - bar.n)
-            bar.set_postfix(loss=f"{metrics['pretrain/loss']:.4f}")
-            if log is not None:
-                log.write(json.dumps({"step": step, **metrics}) + "\n")
-                log.flush()
-                for k, v in metrics.items():
-                    board.add_scalar(k, v, step)
-                board.flush()
-            out_of_time = time_budget_s is not None and time.perf_counter() - t_start > time_budget_s and step < cfg.n_steps
-            if mngr is not None and (step % cfg.checkpoint_every == 0 or step >= cfg.n_steps or out_of_time):
-                ckpt.save(mngr, step, {"state": state, "normalizer": normalizer_payload(normalizer)}, meta)
-            if out_of_time:
-                print(f"pretrain: time budget of {time_budget_s:.0f} s spent at step {step} of {cfg.n_steps}"
-                      + ("; checkpoint saved, run again to continue" if mngr is not None else ""), flush=True)
-                break
+        end = host_loop(lambda s: chunk(s, data, train_key), state, n_chunks,
+                        progress_bar(cfg.n_steps, "pretrain", "step", enabled=progress, initial=start),
+                        position=lambda s: int(s.step), postfix=lambda m: {"loss": f"{float(m['pretrain/loss']):.4f}"},
+                        after_chunk=after_chunk, time_budget_s=time_budget_s, started=t_start, stop_after=stop_after_chunks)
     finally:
-        bar.close()
         if log is not None:
             log.close()
             board.close()
+    if end.out_of_time:
+        print(f"pretrain: time budget of {time_budget_s:.0f} s spent at step {int(end.state.step)} of {cfg.n_steps}"
+              + ("; checkpoint saved, run again to continue" if mngr is not None else ""), flush=True)
+    state = end.state
     return state, normalizer
 
 

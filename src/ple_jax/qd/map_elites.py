@@ -35,7 +35,7 @@ import numpy as np
 
 from ple_jax import checkpoint as ckpt
 from ple_jax.errors import require
-from ple_jax.progress import progress_bar
+from ple_jax.progress import host_loop, progress_bar
 from ple_jax.tasks.walker2d import walker_feet
 from ple_jax.types import Array
 
@@ -199,29 +199,32 @@ def train_qd(cfg: QDConfig, run_dir: str | Path, progress: bool = True, stop_aft
     meta = {"qd": cfg.identity(), "snapshot": snap.record, "format_qd": FORMAT}
     key0 = jax.random.PRNGKey(cfg.seed)
     log = open(run_dir / "metrics.jsonl", "a")
-    t0 = time.time()
+    t0, t0_perf = time.time(), time.perf_counter()
     try:
         if rep is None:
             rep, emitter_state, m = me_init(init, centroids, jax.random.fold_in(key0, 1))
             _log(log, 0, m, t0)
             ckpt.save(mngr, 0, _payload(rep), meta)
-        done = 0
-        bar = progress_bar(cfg.iterations, "map-elites", "gen", enabled=progress, initial=start)
-        for it in range(start + 1, cfg.iterations + 1):
-            rep, emitter_state, m = update(rep, emitter_state, jax.random.fold_in(key0, it + 1))
-            bar.update(1)
-            bar.set_postfix(coverage=f"{float(m['coverage']):.2f}", best=f"{float(m['max_fitness']):.0f}")
-            out_of_time = max_minutes is not None and time.time() - t0 > 60 * max_minutes
+
+        def generation(carry):
+            rep, emitter_state, it = carry
+            rep, emitter_state, m = update(rep, emitter_state, jax.random.fold_in(key0, it + 2))
+            return (rep, emitter_state, it + 1), m
+
+        def after_chunk(i: int, carry, m: dict, out_of_time: bool) -> None:
+            it = carry[2]
             if it % cfg.checkpoint_every == 0 or it == cfg.iterations or out_of_time:
                 _log(log, it, m, t0)
-                ckpt.save(mngr, it, _payload(rep), meta)
-            if out_of_time:
-                print(f"qd: stopping at iteration {it} of {cfg.iterations} (--max-minutes {max_minutes}); rerun to continue", flush=True)
-                break
-            done += 1
-            if stop_after is not None and done >= stop_after:
-                break
-        bar.close()
+                ckpt.save(mngr, it, _payload(carry[0]), meta)
+
+        end = host_loop(generation, (rep, emitter_state, start), cfg.iterations - start,
+                        progress_bar(cfg.iterations, "map-elites", "gen", enabled=progress, initial=start),
+                        postfix=lambda m: {"coverage": f"{float(m['coverage']):.2f}", "best": f"{float(m['max_fitness']):.0f}"},
+                        after_chunk=after_chunk, time_budget_s=None if max_minutes is None else 60 * max_minutes,
+                        started=t0_perf, stop_after=stop_after)
+        rep = end.state[0]
+        if end.out_of_time:
+            print(f"qd: stopping at iteration {end.state[2]} of {cfg.iterations} (--max-minutes {max_minutes}); rerun to continue", flush=True)
     finally:
         log.close()
     return summary(rep, cfg)
