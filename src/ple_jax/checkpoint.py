@@ -66,8 +66,12 @@ def read_meta(mngr: ocp.CheckpointManager, step: int | None = None) -> tuple[int
 
 
 def restore(mngr: ocp.CheckpointManager, step: int, template: Any) -> Any:
-    """The payload of `step`, shaped like `template` (arrays or jax.ShapeDtypeStruct leaves)."""
-    abstract = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), template)
+    """The payload of `step`, shaped like `template` (arrays or jax.ShapeDtypeStruct leaves), on this process's first
+    device whatever devices wrote it: a run pretrained on a GPU (or sharded over several) loads on a laptop's CPU, and
+    the other way round. Without a target sharding Orbax restores onto the saving topology's devices and refuses
+    any other ("Topology mismatch")."""
+    here = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    abstract = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=here), template)
     try:
         payload = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract)))["state"]
     except Exception as e:
