@@ -8,7 +8,11 @@
    plans move: the plan's mean forward velocity against the dataset's segments' and the executed velocity.
 
 If the next state lands close to the plan (tracking error ≪ step size) but plans are slow, the diffusion model (not
-the action model) is what averages the gait away; if it lands far, the action model is the gap.
+the action model) is what averages the gait away; if it lands far, the action model is the gap — or the plan asks for
+a next state no action reaches. `--executor shooting` tells the two apart: it replaces inverse dynamics by the action
+that brings the true simulator's next state closest to the plan's (a few rounds of the cross-entropy method around the
+ID action, each candidate stepped in MJX from the current state). A diagnostic with simulator access, not an offline
+agent: if it tracks the plans and the episode goes on, the plans are feasible and the action model is the gap.
 
     python experiments/efficacy/plan_tracking.py --checkpoint runs/efficacy/hopper-medium-expert/pretrain \
         --dataset runs/efficacy/hopper-medium-expert/hopper-medium-expert.hdf5 --task hopper \
@@ -29,6 +33,7 @@ import numpy as np
 from ple_jax.checkpoint import write_json_atomic
 from ple_jax.config import SampleConfig
 from ple_jax.data.sources import load_dataset
+from ple_jax.errors import require
 from ple_jax.adapt.io import load_ple
 from ple_jax.evaluate.agents import diffusion_agent, null_eps_builder, ple_eps_builder, ple_states
 from ple_jax.pretrain import load_pretrained
@@ -52,10 +57,36 @@ def inverse_dynamics_r2(pre, episodes) -> list[float] | None:
     return (1.0 - ((pred - target) ** 2).mean(0) / target.var(0)).round(4).tolist()
 
 
-def closed_loop(pre, task_name: str, episodes: int, steps: int, sample: SampleConfig, seed: int, bin_steps: int = 50, z=None) -> dict:
+def shooting_executor(env, obs_norm, candidates: int, rounds: int, spread: float):
+    """`execute(state, a0, target, key) -> (action [E, A], next-state error [E])`: per episode row, the action whose
+    simulated next state (normalised) is nearest `target` [E, S], by `rounds` of the cross-entropy method with
+    `candidates` draws around the current best (starting at a0, the ID action; spread halves each round; the best so
+    far is always kept as candidate 0). Simulator access: a diagnostic of the plans' feasibility, not an agent."""
+    lo, hi = (jnp.asarray(env.mj_model.actuator_ctrlrange[:, i], jnp.float32) for i in (0, 1))
+
+    def next_error(state, acts, target):  # one row: [N, A] -> [N]
+        nxt = jax.vmap(lambda a: env.step(state, a).obs)(acts)
+        return ((obs_norm.normalize(nxt) - target) ** 2).mean(-1)
+
+    def row(state, a0, target, key):
+        best = jnp.clip(a0, lo, hi)
+        for r, k in enumerate(jax.random.split(key, rounds)):
+            draw = best + spread * 0.5 ** r * jax.random.normal(k, (candidates, best.shape[-1]))
+            acts = jnp.clip(draw, lo, hi).at[0].set(best)
+            err = next_error(state, acts, target)
+            best = acts[jnp.argmin(err)]
+        return best, err.min()
+
+    return jax.jit(jax.vmap(row))
+
+
+def closed_loop(pre, task_name: str, episodes: int, steps: int, sample: SampleConfig, seed: int, bin_steps: int = 50, z=None,
+                shooting: dict | None = None, starts: np.ndarray | None = None) -> dict:
     """Replan every step from `episodes` start states; per step, the plan's next state vs the executed one (also per
     `bin_steps` window of the episode: `by_time`). z: (z_w, z_l) [d_e] each to condition on (PLE guidance with
-    sample.u, sample.v), default the unadapted planner ε(∅)."""
+    sample.u, sample.v), default the unadapted planner ε(∅). shooting: `shooting_executor`'s keywords to act by
+    simulated search for the plan's next state instead of by inverse dynamics (the states variant only). starts:
+    [episodes, S] observations to start from (e.g. the dataset's, mid-episode; x position 0) instead of env.reset."""
     planner = pre.trainer.planner
     s, vx = planner.cfg.obs_dim, get_task(task_name).forward_velocity
     env = get_task(task_name).make_env()
@@ -67,23 +98,34 @@ def closed_loop(pre, task_name: str, episodes: int, steps: int, sample: SampleCo
         builder, user = ple_eps_builder(planner), jax.tree_util.tree_map(lambda x: x[0], stacked)
     agent = diffusion_agent(planner, pre.params, pre.trainer.schedule, sample, pre.normalizer, builder, 1, name="diffuser")
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
-    state = jax.jit(jax.vmap(env.reset))(keys)
+    if starts is None:
+        state = jax.jit(jax.vmap(env.reset))(keys)
+    else:  # observation = qpos without x, then qvel: put x = 0 back (the dynamics do not depend on it)
+        nq = env.mj_model.nq
+        qpos = np.concatenate([np.zeros((len(starts), 1), np.float32), starts[:, : nq - 1]], axis=1)
+        state = jax.jit(jax.vmap(env.reset_to))(jnp.asarray(qpos), jnp.asarray(starts[:, nq - 1:]))
     carry = agent.init(agent.params, user, state.obs)
     act = jax.jit(lambda carry, obs, t: agent.act(agent.params, user, carry, obs, t, keys))
     step = jax.jit(jax.vmap(env.step))
+    execute = None if shooting is None else shooting_executor(env, obs_norm, **shooting)
+    shoot_keys = jax.random.split(jax.random.PRNGKey(seed + 1), steps)
     alive = np.ones(episodes, bool)
     track, size, plan_v, exec_v, when, ret = [], [], [], [], [], np.zeros(episodes)
+    by_index = []  # [alive steps, H] the plan's forward velocity at each of its indices (0: the current state)
     for t in range(steps):
         x = obs_norm.normalize(state.obs)
         a, carry = act(carry, state.obs, jnp.int32(t))
         planned = np.asarray(carry.plan[:, 1, :s])
         plan_raw = np.asarray(obs_norm.unnormalize(carry.plan[:, :, :s]))
+        if execute is not None:
+            a, _ = execute(state, a, carry.plan[:, 1, :s], jax.random.split(shoot_keys[t], episodes))
         state = step(state, a)
         x_next = np.asarray(obs_norm.normalize(state.obs))
         for i in np.flatnonzero(alive):
             track.append(float(((x_next[i] - planned[i]) ** 2).mean()))
             size.append(float(((x_next[i] - np.asarray(x[i])) ** 2).mean()))
             plan_v.append(float(plan_raw[i, 1:, vx].mean()))
+            by_index.append(plan_raw[i, :, vx])
             exec_v.append(float(np.asarray(state.obs)[i, vx]))
             when.append(t)
             ret[i] += float(state.reward[i])
@@ -100,6 +142,8 @@ def closed_loop(pre, task_name: str, episodes: int, steps: int, sample: SampleCo
         "episodes": episodes, "steps": steps, "alive_steps": int(track.size), "return_mean": float(ret.mean()),
         "tracking_mse": float(track.mean()), "step_mse": float(size.mean()), "tracking_over_step": float(track.mean() / size.mean()),
         "plan_forward_velocity": float(np.mean(plan_v)), "executed_forward_velocity": float(np.mean(exec_v)),
+        # does the plan defer its motion? its velocity at plan index k, averaged over every (re)plan
+        "plan_forward_velocity_by_index": np.mean(by_index, axis=0).round(3).tolist(),
         "by_time": by_time,
     }
 
@@ -118,6 +162,15 @@ def main() -> None:
     p.add_argument("--user", default=None, help="the PLE file's user (default: its first)")
     p.add_argument("--u", type=float, default=0.5, help="loser weight u of the PLE guidance (with --ple)")
     p.add_argument("--v", type=float, default=1.0, help="guidance strength v (with --ple)")
+    p.add_argument("--executor", choices=("model", "shooting"), default="model",
+                   help="model: the planner's own actions (inverse dynamics, or the joint variant's); shooting: the action whose "
+                        "simulated next state is nearest the plan's (a feasibility diagnostic with simulator access)")
+    p.add_argument("--candidates", type=int, default=256, help="shooting: actions simulated per round")
+    p.add_argument("--rounds", type=int, default=3, help="shooting: cross-entropy rounds (spread halves each round)")
+    p.add_argument("--spread", type=float, default=0.5, help="shooting: first round's action s.d. around the ID action")
+    p.add_argument("--start-step", type=int, default=None,
+                   help="start from the dataset's states at this step of its highest-return episodes (long enough) instead of the "
+                        "env's reset: does the planner keep up a gait it is already in?")
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args()
     pre = load_pretrained(a.checkpoint)
@@ -133,6 +186,16 @@ def main() -> None:
            "dataset_forward_velocity_by_time": [{"steps": [lo, lo + 50], "mean": float(obs[:, lo:lo + 50, vx][mask[:, lo:lo + 50]].mean())}
                                                 for lo in range(0, a.steps, 50) if mask[:, lo:lo + 50].any()],
            "closed_loop": {}}
+    starts = None
+    if a.start_step is not None:
+        ret = (np.asarray(ep.rewards) * mask).sum(1)
+        long_enough = np.flatnonzero(mask.sum(1) > a.start_step)
+        require(long_enough.size >= a.episodes, f"--start-step {a.start_step}: only {long_enough.size} episodes are that long")
+        chosen = long_enough[np.argsort(-ret[long_enough])[: a.episodes]]
+        starts = obs[chosen, a.start_step]
+        doc["starts"] = {"step": a.start_step, "episodes": chosen.tolist(), "their_returns": ret[chosen].round(1).tolist(),
+                         "their_forward_velocity_from_there": float(obs[chosen, a.start_step:a.start_step + a.steps, vx][
+                             mask[chosen, a.start_step:a.start_step + a.steps]].mean())}
     z = None
     if a.ple is not None:
         ples = load_ple(a.ple, pre.trainer.model_cfg.d_e)
@@ -140,7 +203,8 @@ def main() -> None:
         z = ples[doc["ple"]["user"]]
     for n in a.noise_scale:
         cfg = SampleConfig(n_steps=a.sample_steps, noise_scale=n, u=a.u, v=a.v)
-        doc["closed_loop"][f"noise{n}"] = closed_loop(pre, a.task, a.episodes, a.steps, cfg, a.seed, z=z)
+        shooting = None if a.executor == "model" else {"candidates": a.candidates, "rounds": a.rounds, "spread": a.spread}
+        doc["closed_loop"][f"noise{n}"] = closed_loop(pre, a.task, a.episodes, a.steps, cfg, a.seed, z=z, shooting=shooting, starts=starts)
         print(json.dumps(doc["closed_loop"][f"noise{n}"]), flush=True)
     doc["wall_s"] = time.perf_counter() - t0
     doc["machine"] = f"{jax.default_backend()} ({jax.devices()[0]})"

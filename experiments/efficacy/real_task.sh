@@ -28,7 +28,7 @@ SCALE=${SCALE:-gpu}
 NAME=$TASK-medium-expert
 RUN=${RUN:-runs/efficacy/$NAME}
 DATA=$RUN/$NAME.hdf5
-RES=experiments/results/efficacy/$NAME
+RES=${RES:-experiments/results/efficacy/$NAME}  # a GPU-scale run: RES=...-gpu beside the CPU-scale results
 mkdir -p "$RUN" "$RES"
 case "$TASK" in
   hopper) DIMS="--model.obs-dim 11 --model.act-dim 3" ;;

@@ -1,5 +1,6 @@
 """Summarise one real task's efficacy runs (experiments/efficacy/real_task.sh) into
-experiments/results/efficacy/<task>-medium-expert.json and merge its imitation rows into imitation.json.
+experiments/results/efficacy/<results folder's name>.json (e.g. hopper-medium-expert.json, hopper-medium-expert-gpu.json)
+and merge its imitation rows into imitation.json.
 
     python experiments/efficacy/real_task_summary.py --task hopper --results experiments/results/efficacy/hopper-medium-expert
 """
@@ -50,15 +51,22 @@ def control_section(res: Path, seeds: list[int], tag: str) -> dict:
         for arm, f in (("ple", d / "ple.json"), ("diffuser", d / "diffuser.json"), ("ple_paper", pdir / "ple.json")):
             returns[arm].append(per_episode(f, "returns"))
             lengths[arm].append(per_episode(f, "lengths"))
-    paired = {}
+    paired, per_step = {}, {}
     for arm in ("ple", "ple_paper"):
         pairs = [(a, b) for a, b in zip(returns[arm], returns["diffuser"]) if a is not None and b is not None]
         if pairs:
             paired[f"{arm}_minus_diffuser_return"] = paired_difference(sum((a for a, _ in pairs), []), sum((b for _, b in pairs), []))
+        # reward per step of each episode (return / length): what the planner does while it stands, apart from how long
+        rate = lambda r, l: [x / max(n, 1.0) for x, n in zip(r, l)]
+        quads = [(rate(a, la), rate(b, lb)) for a, b, la, lb in zip(returns[arm], returns["diffuser"], lengths[arm], lengths["diffuser"])
+                 if None not in (a, b, la, lb)]
+        if quads:
+            per_step[f"{arm}_minus_diffuser_reward_per_step"] = paired_difference(sum((a for a, _ in quads), []), sum((b for _, b in quads), []))
     mean_length = {arm: (statistics.mean(x for l in v if l is not None for x in l) if any(l is not None for l in v) else None) for arm, v in lengths.items()}
     return {"seeds": seeds, "ple": ple, "ple_paper": paper, "diffuser": diffuser,
             "ple_minus_diffuser": (statistics.mean(ple) - statistics.mean(diffuser)) if ple else None,
             "paired_return_difference": paired,  # mean ± s.e. over every (seed, episode), pooled over the seeds
+            "paired_reward_per_step_difference": per_step,  # the same pairs, each episode's return / its length
             "mean_episode_length": mean_length}
 
 
@@ -68,7 +76,7 @@ def main() -> None:
     ap.add_argument("--results", required=True, type=Path)
     a = ap.parse_args()
     res = a.results.resolve()
-    name = f"{a.task}-medium-expert"
+    name = res.name  # <task>-medium-expert, or a variant's folder beside it (…-gpu)
     info = json.loads((res / "data_info.json").read_text()) if (res / "data_info.json").is_file() else {}
     dataset_return = info.get("return_mean", info.get("mean_return"))
     # imitation: every sampler setting of the unadapted planner, each paired with the reference setting (the same
@@ -99,8 +107,10 @@ def main() -> None:
         for f in sorted(d.glob("*-results.json")):
             doc = json.loads(f.read_text())
             for user, u in doc["users"].items():
+                rate = np.asarray(u["returns"], np.float64).ravel() / np.maximum(np.asarray(u["lengths"], np.float64).ravel(), 1.0)
                 oracle.setdefault(d.name, {})[f"{f.stem.removesuffix('-results')}:{user}"] = {
                     "normalized_mean": u["normalized_mean"], "return_mean": u["return_mean"], "return_se": u["return_se"],
+                    "reward_per_step_mean": float(rate.mean()),
                     "length_mean": u["length_mean"], "file": str(f.relative_to(ROOT))}
     # how far each inverted z_w lands from the oracle's (the top-decile episodes' mean embedding) and from the bottom's
     z_distance = {}

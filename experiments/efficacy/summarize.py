@@ -12,6 +12,71 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "experiments" / "results" / "efficacy"
+REAL_TASKS = ("hopper-medium-expert", "hopper-medium-expert-gpu", "walker2d-medium-expert")  # result folders, CPU- and GPU-scale
+
+
+def plan_tracking_section() -> list[dict]:
+    """One row per closed loop of every plan_tracking*.json (experiments/efficacy/plan_tracking.py) under a real
+    task's folder: which planner, z and executor, how far the executed next state lands from the plan's, how the plans
+    and the body move, and how long the episodes last."""
+    rows = []
+    for f in sorted(RESULTS.glob("*/plan_tracking*.json")):
+        doc = json.loads(f.read_text())
+        cmd = doc["command"]
+        executor = "shooting (simulator)" if "--executor shooting" in cmd else ("joint's own actions" if doc["inverse_dynamics_r2"] is None else "inverse dynamics")
+        z = f"{doc['ple']['user']} (u {doc['ple']['u']:g}, v {doc['ple']['v']:g})" if doc.get("ple") else "ε(∅)"
+        r2 = doc["inverse_dynamics_r2"]
+        start = f"data, step {doc['starts']['step']} ({doc['starts']['their_forward_velocity_from_there']:.2f})" if doc.get("starts") else "reset"
+        for key, c in doc["closed_loop"].items():
+            first = c["by_time"][0]
+            rows.append({"file": str(f.relative_to(ROOT)), "task": f.parent.name, "checkpoint_step": doc["checkpoint_step"], "z": z, "start": start,
+                         "executor": executor, "noise": key.removeprefix("noise"), "id_r2_min": None if r2 is None else min(r2),
+                         "dataset_velocity": doc["dataset_forward_velocity"], "plan_velocity": c["plan_forward_velocity"],
+                         "executed_velocity": c["executed_forward_velocity"], "tracking_over_step": c["tracking_over_step"],
+                         "tracking_over_step_first_50": first["tracking_over_step"], "mean_length": c["alive_steps"] / c["episodes"],
+                         "steps": c["steps"], "return_mean": c["return_mean"],
+                         "plan_velocity_by_index": c.get("plan_forward_velocity_by_index"), "machine": doc.get("machine")})
+    return rows
+
+
+def plan_tracking_lines(rows: list[dict]) -> list[str]:
+    lines = ["| task folder | updates | start (data's velocity from there) | z | executor | noise | ID R² (min) | plan velocity (data) | executed | "
+             "next-state error / step (first 50 steps) | mean length / steps | return |",
+             "|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        r2 = "—" if r["id_r2_min"] is None else f"{r['id_r2_min']:.2f}"
+        lines.append(f"| {r['task']} | {r['checkpoint_step']:,} | {r['start']} | {r['z']} | {r['executor']} | {r['noise']} | {r2} | {r['plan_velocity']:.2f} ({r['dataset_velocity']:.2f}) | "
+                     f"{r['executed_velocity']:.2f} | {r['tracking_over_step']:.2f} ({r['tracking_over_step_first_50']:.2f}) | "
+                     f"{r['mean_length']:.0f} / {r['steps']} | {r['return_mean']:.0f} |")
+    return lines
+
+
+def plan_tracking_figure(rows: list[dict], path: Path) -> None:
+    """The plan's forward velocity at each plan index (averaged over every replan), beside the executed velocity: a
+    planner whose plans put their motion late never moves when replanned."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in rows if r["plan_velocity_by_index"]]
+    if not rows:
+        return
+    tasks = sorted({r["task"] for r in rows})
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.6), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        mine = [x for x in rows if x["task"] == task]
+        for r in mine:
+            label = f"{r['z']}, {r['executor']}, noise {r['noise']}, start {r['start'].split(' (')[0]}, {r['checkpoint_step']:,} upd."
+            line, = ax.plot(r["plan_velocity_by_index"], label=label)
+            ax.axhline(r["executed_velocity"], color=line.get_color(), ls="--", lw=0.8)
+        ax.axhline(mine[0]["dataset_velocity"], color="k", lw=0.6, ls=":", label="dataset mean")
+        ax.set(title=task, xlabel="plan index (0: the current state)", ylabel="forward velocity")
+        ax.legend(fontsize=6)
+    fig.suptitle("plans' velocity by index (solid) vs executed (dashed); written by experiments/efficacy/summarize.py", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def meets_criterion(row: dict, arm: str) -> bool:
@@ -140,14 +205,18 @@ def real_task_lines(name: str, sec: dict) -> list[str]:
                              + " / ".join("n/a" if ln[a] is None else f"{ln[a]:.0f}" for a in ("ple", "ple_paper", "diffuser")) + " |")
         lines += [""] + [f"Paired return differences at v {v[1:]} over every (seed, episode), mean ± s.e.: " + "; ".join(
             f"{k.replace('_minus_diffuser_return', '')} − unadapted {d['mean']:+.0f} ± {d['se']:.0f}" for k, d in c["paired_return_difference"].items()) + "."
+            + ("" if not c.get("paired_reward_per_step_difference") else " Reward per step (return / length of each episode): " + "; ".join(
+                f"{k.replace('_minus_diffuser_reward_per_step', '')} − unadapted {d['mean']:+.2f} ± {d['se']:.2f}"
+                for k, d in c["paired_reward_per_step_difference"].items()) + ".")
             for v, c in sec["controls"].items()]
     else:
         lines += ["", "Control stage (PLE against the unadapted planner): not run."]
     for run, rows in (sec.get("oracle") or {}).items():
         lines += ["", f"Fixed z closed loop ({run}: `oracle` z from the top / bottom episodes by return, an upper reference that sees returns; "
                   "`label-mean` from the teacher's labels only), the control's sampler:", "",
-                  "| z | normalized | return | mean length |", "|---|---:|---:|---:|"]
-        lines += [f"| {k} | {v['normalized_mean']:.1f} | {v['return_mean']:.0f} ± {v['return_se']:.0f} | {v['length_mean']:.0f} |" for k, v in rows.items()]
+                  "| z | normalized | return | mean length | reward per step |", "|---|---:|---:|---:|---:|"]
+        lines += [f"| {k} | {v['normalized_mean']:.1f} | {v['return_mean']:.0f} ± {v['return_se']:.0f} | {v['length_mean']:.0f} | "
+                  + ("—" if v.get("reward_per_step_mean") is None else f"{v['reward_per_step_mean']:.2f}") + " |" for k, v in rows.items()]
     zd = sec.get("z_distance") or {}
     if "top_to_bottom_decile" in zd:
         lines += ["", "Where the inverted z_w lands (teacher seed 0, v 1.0; Euclidean in z): " + "; ".join(
@@ -172,9 +241,11 @@ def markdown(summary: dict) -> str:
         lines += [f"## Demo: {demo['criterion_met_seeds']} of {len(demo['seeds'])} seeds meet the criterion", ""] + demo_table(demo) + [""]
     if summary["demo_paper_u"]["status"] == "run":
         lines += paper_u_lines(summary["demo_paper_u"]) + [""]
-    for k in ("hopper-medium-expert", "walker2d-medium-expert"):
+    for k in REAL_TASKS:
         if summary[k]["status"] == "run":
             lines += real_task_lines(k, summary[k]) + [""]
+    if summary["plan_tracking"]:
+        lines += ["## Plan tracking (experiments/efficacy/plan_tracking.py, replanning every step)", ""] + plan_tracking_lines(summary["plan_tracking"]) + [""]
     for k, v in summary.items():
         if isinstance(v, dict) and k != "demo" and v.get("status") == "not run":
             lines.append(f"- {k}: not run")
@@ -186,8 +257,8 @@ def main() -> None:
         "format": "ple_jax.efficacy.summary/1",
         "demo": demo_section(),
         "demo_paper_u": paper_u_section(),
-        "hopper-medium-expert": file_section("hopper-medium-expert"),
-        "walker2d-medium-expert": file_section("walker2d-medium-expert"),
+        **{k: file_section(k) for k in REAL_TASKS},
+        "plan_tracking": plan_tracking_section(),
         "imitation": file_section("imitation"),
         "qd-walker-people": file_section("qd-walker-people"),
     }
@@ -197,9 +268,13 @@ def main() -> None:
     if summary["demo"]["status"] == "run":
         write_between(ROOT / "docs" / "RESULTS.md", "efficacy demo table",
                       demo_table(summary["demo"]) + ([""] + paper_u_lines(summary["demo_paper_u"]) if summary["demo_paper_u"]["status"] == "run" else []))
-    real = [ln for k in ("hopper-medium-expert", "walker2d-medium-expert") if summary[k]["status"] == "run" for ln in real_task_lines(k, summary[k]) + [""]]
+    real = [ln for k in REAL_TASKS if summary[k]["status"] == "run" for ln in real_task_lines(k, summary[k]) + [""]]
     if real and "<!-- BEGIN efficacy real tasks" in (ROOT / "docs" / "RESULTS.md").read_text():
         write_between(ROOT / "docs" / "RESULTS.md", "efficacy real tasks", real)
+    if summary["plan_tracking"]:
+        plan_tracking_figure(summary["plan_tracking"], RESULTS / "plan_tracking.png")
+        if "<!-- BEGIN efficacy plan tracking" in (ROOT / "docs" / "RESULTS.md").read_text():
+            write_between(ROOT / "docs" / "RESULTS.md", "efficacy plan tracking", plan_tracking_lines(summary["plan_tracking"]))
     print(markdown(summary))
 
 

@@ -50,7 +50,7 @@ num_transitions, num_episodes, mean_return (NaN when no episode completed) and `
 measured return statistics of their completed episodes, the D4RL-normalised mean return, the config.
 
 Determinism: the same name, seed, policy files (by content) and BuildConfig give byte-identical files
-on the same backend and library versions: HDF5 objects without timestamps, fixed chunk shapes and
+on the CPU with the same library versions (GPU builds are not reproducible: unordered reductions; docs/DATASETS.md): HDF5 objects without timestamps, fixed chunk shapes and
 compression, every chunk written exactly once in row order, written to a temp file then renamed.
 Host-side, not jittable (the rollout chunks are).
 
