@@ -80,13 +80,23 @@ def shooting_executor(env, obs_norm, candidates: int, rounds: int, spread: float
     return jax.jit(jax.vmap(row))
 
 
+def data_warmup_steps(obs: np.ndarray, mask: np.ndarray, vx: int, window: int = 10) -> int:
+    """How long the dataset's episodes take to get going: the first step at which the mean forward velocity over
+    every episode (a `window`-step moving average) reaches 90 % of its mean over steps 200 onwards."""
+    mean_t = np.asarray([obs[:, t, vx][mask[:, t]].mean() if mask[:, t].any() else np.nan for t in range(obs.shape[1])])
+    plateau = np.nanmean(mean_t[200:])
+    smooth = np.convolve(np.nan_to_num(mean_t), np.ones(window) / window, mode="valid")
+    return int(np.argmax(smooth >= 0.9 * plateau)) + window - 1
+
+
 def closed_loop(pre, task_name: str, episodes: int, steps: int, sample: SampleConfig, seed: int, bin_steps: int = 50, z=None,
-                shooting: dict | None = None, starts: np.ndarray | None = None) -> dict:
+                shooting: dict | None = None, starts: np.ndarray | None = None, v_warmup: int = 0) -> dict:
     """Replan every step from `episodes` start states; per step, the plan's next state vs the executed one (also per
     `bin_steps` window of the episode: `by_time`). z: (z_w, z_l) [d_e] each to condition on (PLE guidance with
     sample.u, sample.v), default the unadapted planner ε(∅). shooting: `shooting_executor`'s keywords to act by
     simulated search for the plan's next state instead of by inverse dynamics (the states variant only). starts:
-    [episodes, S] observations to start from (e.g. the dataset's, mid-episode; x position 0) instead of env.reset."""
+    [episodes, S] observations to start from (e.g. the dataset's, mid-episode; x position 0) instead of env.reset.
+    v_warmup: with z, ramp the guidance strength from −1 (ε̂ = ε(∅)) at step 0 to sample.v at this step (0: none)."""
     planner = pre.trainer.planner
     s, vx = planner.cfg.obs_dim, get_task(task_name).forward_velocity
     env = get_task(task_name).make_env()
@@ -94,8 +104,13 @@ def closed_loop(pre, task_name: str, episodes: int, steps: int, sample: SampleCo
     if z is None:
         builder, user = null_eps_builder(planner), None
     else:  # one user's PLE pair, the same for every episode row
-        stacked = ple_states(jnp.asarray(z[0])[None], jnp.asarray(z[1])[None], sample.u, sample.v)  # [1, ...]
-        builder, user = ple_eps_builder(planner), jax.tree_util.tree_map(lambda x: x[0], stacked)
+        builder = ple_eps_builder(planner)
+
+        def user_at(t: int):  # the PLE state at episode step t (v ramped over the warm-up)
+            v = sample.v if t >= v_warmup else -1.0 + (sample.v + 1.0) * t / v_warmup
+            return jax.tree_util.tree_map(lambda x: x[0], ple_states(jnp.asarray(z[0])[None], jnp.asarray(z[1])[None], sample.u, v))
+
+        user = user_at(0)
     agent = diffusion_agent(planner, pre.params, pre.trainer.schedule, sample, pre.normalizer, builder, 1, name="diffuser")
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
     if starts is None:
@@ -105,7 +120,7 @@ def closed_loop(pre, task_name: str, episodes: int, steps: int, sample: SampleCo
         qpos = np.concatenate([np.zeros((len(starts), 1), np.float32), starts[:, : nq - 1]], axis=1)
         state = jax.jit(jax.vmap(env.reset_to))(jnp.asarray(qpos), jnp.asarray(starts[:, nq - 1:]))
     carry = agent.init(agent.params, user, state.obs)
-    act = jax.jit(lambda carry, obs, t: agent.act(agent.params, user, carry, obs, t, keys))
+    act = jax.jit(lambda carry, obs, t, user: agent.act(agent.params, user, carry, obs, t, keys))
     step = jax.jit(jax.vmap(env.step))
     execute = None if shooting is None else shooting_executor(env, obs_norm, **shooting)
     shoot_keys = jax.random.split(jax.random.PRNGKey(seed + 1), steps)
@@ -114,7 +129,7 @@ def closed_loop(pre, task_name: str, episodes: int, steps: int, sample: SampleCo
     by_index = []  # [alive steps, H] the plan's forward velocity at each of its indices (0: the current state)
     for t in range(steps):
         x = obs_norm.normalize(state.obs)
-        a, carry = act(carry, state.obs, jnp.int32(t))
+        a, carry = act(carry, state.obs, jnp.int32(t), user if z is None else user_at(t))
         planned = np.asarray(carry.plan[:, 1, :s])
         plan_raw = np.asarray(obs_norm.unnormalize(carry.plan[:, :, :s]))
         if execute is not None:
@@ -168,6 +183,9 @@ def main() -> None:
     p.add_argument("--candidates", type=int, default=256, help="shooting: actions simulated per round")
     p.add_argument("--rounds", type=int, default=3, help="shooting: cross-entropy rounds (spread halves each round)")
     p.add_argument("--spread", type=float, default=0.5, help="shooting: first round's action s.d. around the ID action")
+    p.add_argument("--v-warmup", default="0",
+                   help="with --ple: ramp v from -1 (ε(∅)) to --v over this many steps; 'data': as long as the dataset's "
+                        "episodes take to reach 90%% of their pace (data_warmup_steps)")
     p.add_argument("--start-step", type=int, default=None,
                    help="start from the dataset's states at this step of its highest-return episodes (long enough) instead of the "
                         "env's reset: does the planner keep up a gait it is already in?")
@@ -196,6 +214,8 @@ def main() -> None:
         doc["starts"] = {"step": a.start_step, "episodes": chosen.tolist(), "their_returns": ret[chosen].round(1).tolist(),
                          "their_forward_velocity_from_there": float(obs[chosen, a.start_step:a.start_step + a.steps, vx][
                              mask[chosen, a.start_step:a.start_step + a.steps]].mean())}
+    warmup = data_warmup_steps(obs, mask, vx) if a.v_warmup == "data" else int(a.v_warmup)
+    doc["v_warmup_steps"] = warmup
     z = None
     if a.ple is not None:
         ples = load_ple(a.ple, pre.trainer.model_cfg.d_e)
@@ -204,7 +224,8 @@ def main() -> None:
     for n in a.noise_scale:
         cfg = SampleConfig(n_steps=a.sample_steps, noise_scale=n, u=a.u, v=a.v)
         shooting = None if a.executor == "model" else {"candidates": a.candidates, "rounds": a.rounds, "spread": a.spread}
-        doc["closed_loop"][f"noise{n}"] = closed_loop(pre, a.task, a.episodes, a.steps, cfg, a.seed, z=z, shooting=shooting, starts=starts)
+        doc["closed_loop"][f"noise{n}"] = closed_loop(pre, a.task, a.episodes, a.steps, cfg, a.seed, z=z, shooting=shooting, starts=starts,
+                                                      v_warmup=warmup)
         print(json.dumps(doc["closed_loop"][f"noise{n}"]), flush=True)
     doc["wall_s"] = time.perf_counter() - t0
     doc["machine"] = f"{jax.default_backend()} ({jax.devices()[0]})"

@@ -112,6 +112,27 @@ def main() -> None:
                     "normalized_mean": u["normalized_mean"], "return_mean": u["return_mean"], "return_se": u["return_se"],
                     "reward_per_step_mean": float(rate.mean()),
                     "length_mean": u["length_mean"], "file": str(f.relative_to(ROOT))}
+    # guidance_free.sh: the same PLE files at other guidance weights (u, v), each paired with the unadapted planner
+    # evaluated in the same folder from the same starts
+    guidance = {}
+    for d in sorted(res.glob("guidance-*-seed*")):
+        ref = d / "diffuser.json"
+        if not ref.is_file():
+            continue
+        base = next(iter(json.loads(ref.read_text())["users"].values()))
+        b_ret, b_len = (np.asarray(base[k], np.float64).ravel() for k in ("returns", "lengths"))
+        rows = {}
+        for f in sorted(d.glob("*.json")):
+            doc = json.loads(f.read_text())
+            for user, u in doc["users"].items():
+                ret, ln = (np.asarray(u[k], np.float64).ravel() for k in ("returns", "lengths"))
+                row = {"file": str(f.relative_to(ROOT)), "return_mean": float(ret.mean()), "return_se": u["return_se"],
+                       "length_mean": float(ln.mean()), "reward_per_step_mean": float((ret / np.maximum(ln, 1)).mean())}
+                if f != ref and ret.shape == b_ret.shape:
+                    row["minus_diffuser_return"] = paired_difference(ret.tolist(), b_ret.tolist())
+                    row["minus_diffuser_reward_per_step"] = paired_difference((ret / np.maximum(ln, 1)).tolist(), (b_ret / np.maximum(b_len, 1)).tolist())
+                rows[f.stem if f.stem == "diffuser" else f"{f.stem}:{user}"] = row
+        guidance[d.name] = rows
     # how far each inverted z_w lands from the oracle's (the top-decile episodes' mean embedding) and from the bottom's
     z_distance = {}
     orc = res / "oracle-seed0" / "oracle.json"
@@ -128,6 +149,7 @@ def main() -> None:
     out = {
         "task": name,
         "oracle": oracle,
+        "guidance": guidance,
         "z_distance": z_distance,
         **default,  # the control at the script's default guidance v = 1.0
         "selected": {s: json.loads((res / f"select-seed{s}.json").read_text())["best"] for s in default["seeds"] if (res / f"select-seed{s}.json").is_file()},

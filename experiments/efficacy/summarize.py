@@ -25,6 +25,8 @@ def plan_tracking_section() -> list[dict]:
         cmd = doc["command"]
         executor = "shooting (simulator)" if "--executor shooting" in cmd else ("joint's own actions" if doc["inverse_dynamics_r2"] is None else "inverse dynamics")
         z = f"{doc['ple']['user']} (u {doc['ple']['u']:g}, v {doc['ple']['v']:g})" if doc.get("ple") else "ε(∅)"
+        if doc.get("ple") and doc.get("v_warmup_steps"):
+            z += f", v ramped from −1 over {doc['v_warmup_steps']} steps"
         r2 = doc["inverse_dynamics_r2"]
         start = f"data, step {doc['starts']['step']} ({doc['starts']['their_forward_velocity_from_there']:.2f})" if doc.get("starts") else "reset"
         for key, c in doc["closed_loop"].items():
@@ -63,7 +65,7 @@ def plan_tracking_figure(rows: list[dict], path: Path) -> None:
     if not rows:
         return
     tasks = sorted({r["task"] for r in rows})
-    fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 6.0), squeeze=False)
     for ax, task in zip(axes[0], tasks):
         mine = [x for x in rows if x["task"] == task]
         for r in mine:
@@ -72,7 +74,7 @@ def plan_tracking_figure(rows: list[dict], path: Path) -> None:
             ax.axhline(r["executed_velocity"], color=line.get_color(), ls="--", lw=0.8)
         ax.axhline(mine[0]["dataset_velocity"], color="k", lw=0.6, ls=":", label="dataset mean")
         ax.set(title=task, xlabel="plan index (0: the current state)", ylabel="forward velocity")
-        ax.legend(fontsize=6)
+        ax.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.16))
     fig.suptitle("plans' velocity by index (solid) vs executed (dashed); written by experiments/efficacy/summarize.py", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -217,6 +219,14 @@ def real_task_lines(name: str, sec: dict) -> list[str]:
                   "| z | normalized | return | mean length | reward per step |", "|---|---:|---:|---:|---:|"]
         lines += [f"| {k} | {v['normalized_mean']:.1f} | {v['return_mean']:.0f} ± {v['return_se']:.0f} | {v['length_mean']:.0f} | "
                   + ("—" if v.get("reward_per_step_mean") is None else f"{v['reward_per_step_mean']:.2f}") + " |" for k, v in rows.items()]
+    for run, rows in (sec.get("guidance") or {}).items():
+        lines += ["", f"The same z without classifier-free extrapolation ({run}: `experiments/efficacy/guidance_free.sh`; every row from the "
+                  "same start states as the unadapted one; paired differences mean ± s.e.):", "",
+                  "| z | return | mean length | reward per step | paired Δ return | paired Δ reward per step |", "|---|---:|---:|---:|---:|---:|"]
+        for k, v in rows.items():
+            d, r = v.get("minus_diffuser_return"), v.get("minus_diffuser_reward_per_step")
+            lines.append(f"| {k} | {v['return_mean']:.0f} ± {v['return_se']:.0f} | {v['length_mean']:.0f} | {v['reward_per_step_mean']:.2f} | "
+                         + ("—" if d is None else f"{d['mean']:+.0f} ± {d['se']:.0f}") + " | " + ("—" if r is None else f"{r['mean']:+.2f} ± {r['se']:.2f}") + " |")
     zd = sec.get("z_distance") or {}
     if "top_to_bottom_decile" in zd:
         lines += ["", "Where the inverted z_w lands (teacher seed 0, v 1.0; Euclidean in z): " + "; ".join(
