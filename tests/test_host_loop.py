@@ -47,3 +47,20 @@ def test_bar_advances_by_units_or_to_the_state_position_and_closes():
     bar = progress_bar(100, "t", "step", initial=40, file=io.StringIO())
     end = host_loop(_count, 40, 2, bar, position=lambda s: s)  # resumed at 40: the bar follows the state's counter
     assert bar.n == 42 and end.state == 42 and bar.disable  # closed
+
+
+def test_budget_before_chunk_stops_before_a_chunk_that_would_overrun(monkeypatch):
+    clock = [0.0]  # a fake clock: every chunk takes one second
+    monkeypatch.setattr("ple_jax.progress.time.perf_counter", lambda: clock[0])
+
+    def chunk(s):
+        clock[0] += 1.0
+        return s + 1, {"loss": jnp.asarray([0.0])}
+
+    # a 2.5 s budget: after two chunks (2 s) a third would end at 3 s, so it does not run
+    end = host_loop(chunk, 0, 10, progress_bar(10, "t", "chunk", enabled=False), time_budget_s=2.5, started=0.0, budget_before_chunk=True)
+    assert end.state == 2 and end.out_of_time and end.chunk_s == [1.0, 1.0]
+    # the first chunk always runs, even with the budget already spent
+    clock[0] = 0.0
+    end = host_loop(chunk, 0, 10, progress_bar(10, "t", "chunk", enabled=False), time_budget_s=1e-6, started=0.0, budget_before_chunk=True)
+    assert end.state == 1 and end.out_of_time

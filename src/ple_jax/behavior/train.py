@@ -43,6 +43,7 @@ from ple_jax.behavior.snapshots import PolicyParams, SnapshotWriter, make_policy
 from ple_jax.checkpoint import check_same
 from ple_jax.envs import FreshAutoResetWrapper, make_env
 from ple_jax.errors import require
+from ple_jax.progress import host_loop, progress_bar
 
 RESUME_DIR = ".resume"  # under the run directory unless resume_dir says otherwise
 
@@ -175,31 +176,34 @@ def train_behavior(
         if progress is not None:
             progress({**entry, "snapshot": None})
 
-    epoch_s: list[float] = []
-    status = "done"
+    def one_epoch(carry: tuple) -> tuple[tuple, dict]:
+        """Train an epoch, evaluate, snapshot and checkpoint it (all inside the chunk: its wall time is what the
+        budget rule predicts with)."""
+        state, epoch = carry
+        t_epoch = time.perf_counter()
+        state, metrics = program.epoch(state)
+        metrics = jax.device_get(metrics)
+        train_s = time.perf_counter() - t_epoch
+        epoch += 1
+        steps = sac.env_steps(state)
+        stats = evaluate(sac.policy_params(state), jax.random.fold_in(state.eval_key, epoch))
+        sps = program.steps_per_epoch * cfg.num_envs / train_s
+        entry = _entry(steps, np.asarray(stats.returns), np.asarray(stats.lengths), wall0 + time.perf_counter() - t0, sps, metrics)
+        writer.record_eval(entry)
+        record = writer.add(jax.device_get(sac.policy_params(state)), entry)
+        sac.save_state(resume_dir, epoch, state, {"env_steps": steps}, with_replay=save_replay and epoch < program.num_epochs)
+        return (state, epoch), {**entry, "snapshot": record["name"]}
+
     try:
-        while epoch < program.num_epochs:
-            if cfg.max_wall_s is not None and epoch_s and time.perf_counter() - t0 + min(epoch_s) > cfg.max_wall_s:
-                status = "stopped: max_wall_s"
-                break
-            t_epoch = time.perf_counter()
-            state, metrics = program.epoch(state)
-            metrics = jax.device_get(metrics)
-            train_s = time.perf_counter() - t_epoch
-            epoch += 1
-            steps = sac.env_steps(state)
-            stats = evaluate(sac.policy_params(state), jax.random.fold_in(state.eval_key, epoch))
-            sps = program.steps_per_epoch * cfg.num_envs / train_s
-            entry = _entry(steps, np.asarray(stats.returns), np.asarray(stats.lengths), wall0 + time.perf_counter() - t0, sps, metrics)
-            writer.record_eval(entry)
-            record = writer.add(jax.device_get(sac.policy_params(state)), entry)
-            sac.save_state(resume_dir, epoch, state, {"env_steps": steps}, with_replay=save_replay and epoch < program.num_epochs)
-            epoch_s.append(time.perf_counter() - t_epoch)
-            if progress is not None:
-                progress({**entry, "snapshot": record["name"]})
+        end = host_loop(one_epoch, (state, epoch), program.num_epochs - epoch,
+                        progress_bar(program.num_epochs, "sac", "epoch", enabled=progress is None, initial=epoch),
+                        postfix=lambda e: {"eval_return": f"{e['eval_return']:.0f}"}, fetch=lambda e: e,
+                        after_chunk=None if progress is None else (lambda i, carry, e, late: progress(e)),
+                        time_budget_s=cfg.max_wall_s, started=t0, budget_before_chunk=True)
     except BaseException as e:
         writer.finish(f"failed: {type(e).__name__}: {e}"[:500], wall_s=round(wall0 + time.perf_counter() - t0, 2))
         raise
+    (state, epoch), status = end.state, "stopped: max_wall_s" if end.out_of_time else "done"
     index = writer.finish(status, wall_s=round(wall0 + time.perf_counter() - t0, 2))
     params = jax.device_get(sac.policy_params(state)) if status == "done" else None
     return BehaviorRun(directory, index, params)
