@@ -106,11 +106,11 @@ def closed_loop(pre, task_name: str, episodes: int, steps: int, sample: SampleCo
     else:  # one user's PLE pair, the same for every episode row
         builder = ple_eps_builder(planner)
 
-        def user_at(t: int):  # the PLE state at episode step t (v ramped over the warm-up)
-            v = sample.v if t >= v_warmup else -1.0 + (sample.v + 1.0) * t / v_warmup
+        def user_with(v: float):  # one user's PLE state at guidance strength v
             return jax.tree_util.tree_map(lambda x: x[0], ple_states(jnp.asarray(z[0])[None], jnp.asarray(z[1])[None], sample.u, v))
 
-        user = user_at(0)
+        user = user_with(sample.v)
+        user_at = lambda t: user if t >= v_warmup else user_with(-1.0 + (sample.v + 1.0) * t / v_warmup)  # v ramped over the warm-up
     agent = diffusion_agent(planner, pre.params, pre.trainer.schedule, sample, pre.normalizer, builder, 1, name="diffuser")
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
     if starts is None:

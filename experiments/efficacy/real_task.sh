@@ -14,6 +14,8 @@
 # chosen per seed on held-out teacher labels (stage select: 3-fold cross-validation, SELECT_N_ADAPT inversion steps
 # per fold); BETA and U override. Stage oracle: fixed z from the top / bottom episodes by return (an upper reference)
 # and the teacher's label-mean, each closed loop with the control's sampler (oracle_ple.py; SEEDS default "0").
+# Stage guidance: those PLE files at GUIDE_U / GUIDE_V (default 0, 0) from EVAL_SEED's starts (FILES_SEED: whose
+# files), beside the unadapted planner, in $RES/guidance-u<U>-v<V>-seed<S>[-files<F>][-e<EPISODES>].
 # V set: the control's folders get a -v<V> suffix (a guidance variant beside v 1.0); DDIM: imitation's DDIM steps;
 # SAMPLER=ddpm: imitation with DDPM's ancestral sampler over all K steps (file suffix -ddpm) instead of DDIM; ITAG: a
 # further suffix of the imitation files (e.g. ITAG=-step45000 for the same settings after more pretraining).
@@ -105,6 +107,22 @@ stage_oracle() {  # can any z steer this planner? z from the top/bottom episodes
     done
   done
 }
+stage_guidance() {  # the control's and oracle's PLE files again at other guidance weights (default u 0, v 0: ε̂ = ε(z_w))
+  # beside the unadapted planner from the same starts. Added after plan tracking showed v 1 driving the oracle's hopper
+  # past the expert's pace into a fall; v cannot be chosen on held-out labels (it only scales the implied preference).
+  local gu=${GUIDE_U:-0} gv=${GUIDE_V:-0} es=${EVAL_SEED:-0}; local fs=${FILES_SEED:-$es}
+  local d=$RES/guidance-u$gu-v$gv-seed$es$([ "$fs" = "$es" ] || echo "-files$fs")$([ "$EPISODES" = 10 ] || echo "-e$EPISODES")
+  mkdir -p "$d"
+  local eval="--checkpoint $RUN/pretrain --task $TASK --episodes $EPISODES --seeds 1 --first-seed $es --replan-every $REPLAN
+              --sample.n-steps 10 --sample.noise-scale $NOISE --no-progress"
+  [ -f "$d/diffuser.json" ] || $PLE evaluate $eval --method diffuser --out "$d/diffuser.json"
+  for f in "control-contrastive-seed$fs/adapted-ple.json:contrastive" "control-paper-seed$fs/adapted-ple.json:paper" \
+           "oracle-seed$fs/oracle.json:oracle" "oracle-seed$fs/label-mean.json:label-mean"; do
+    local src=$RES/${f%%:*} name=${f##*:}
+    [ -f "$src" ] || { echo "guidance: skip $name (no $src)"; continue; }
+    [ -f "$d/$name.json" ] || $PLE evaluate $eval --method ple --ple "$src" --sample.u "$gu" --sample.v "$gv" --out "$d/$name.json"
+  done
+}
 stage_summary() {
   python experiments/efficacy/real_task_summary.py --task "$TASK" --results "$RES"
   python experiments/efficacy/summarize.py > /dev/null
@@ -118,9 +136,9 @@ stage_out() {  # a device call: results and the latest checkpoint back through $
 
 for s in "${@:-all}"; do
   case "$s" in
-    data|pretrain|imitation|select|control|oracle|summary|out) "stage_$s" ;;
+    data|pretrain|imitation|select|control|oracle|guidance|summary|out) "stage_$s" ;;
     all) stage_data; stage_pretrain; stage_imitation; stage_select; stage_control; stage_oracle; stage_summary ;;
-    *) echo "unknown stage $s (data | pretrain | imitation | select | control | oracle | summary | out | all)" >&2; exit 2 ;;
+    *) echo "unknown stage $s (data | pretrain | imitation | select | control | oracle | guidance | summary | out | all)" >&2; exit 2 ;;
   esac
 done
 stage_out

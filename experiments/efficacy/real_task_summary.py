@@ -112,7 +112,7 @@ def main() -> None:
                     "normalized_mean": u["normalized_mean"], "return_mean": u["return_mean"], "return_se": u["return_se"],
                     "reward_per_step_mean": float(rate.mean()),
                     "length_mean": u["length_mean"], "file": str(f.relative_to(ROOT))}
-    # guidance_free.sh: the same PLE files at other guidance weights (u, v), each paired with the unadapted planner
+    # real_task.sh's guidance stage: the same PLE files at other guidance weights (u, v), each paired with the unadapted planner
     # evaluated in the same folder from the same starts
     guidance = {}
     for d in sorted(res.glob("guidance-*-seed*")):

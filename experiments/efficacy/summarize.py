@@ -220,7 +220,7 @@ def real_task_lines(name: str, sec: dict) -> list[str]:
         lines += [f"| {k} | {v['normalized_mean']:.1f} | {v['return_mean']:.0f} ± {v['return_se']:.0f} | {v['length_mean']:.0f} | "
                   + ("—" if v.get("reward_per_step_mean") is None else f"{v['reward_per_step_mean']:.2f}") + " |" for k, v in rows.items()]
     for run, rows in (sec.get("guidance") or {}).items():
-        lines += ["", f"The same z without classifier-free extrapolation ({run}: `experiments/efficacy/guidance_free.sh`; every row from the "
+        lines += ["", f"The same z without classifier-free extrapolation ({run}: `experiments/efficacy/real_task.sh guidance`; every row from the "
                   "same start states as the unadapted one; paired differences mean ± s.e.):", "",
                   "| z | return | mean length | reward per step | paired Δ return | paired Δ reward per step |", "|---|---:|---:|---:|---:|---:|"]
         for k, v in rows.items():

@@ -2,8 +2,8 @@
 
 Pretraining, adaptation, the baselines' training, PT relabelling, evaluation, sampling, dataset builds and
 MAP-Elites all show the same kind of bar (tqdm on stderr, the terminal's width), and every command's `--no-progress`
-turns it off. The trainers (pretraining, adaptation, the baselines, MAP-Elites, SAC behaviour policies) run their chunks through
-`host_loop`: metrics to the host, the bar, a time budget, an early stop and a per-chunk hook in one place.
+turns it off. The trainers (pretraining, adaptation, the baselines, MAP-Elites, SAC behaviour policies) run their
+chunks through `host_loop`: metrics to the host, the bar, a time budget, an early stop and a per-chunk hook in one place.
 
     bar = progress_bar(n_steps, "pretrain", "step", enabled=progress, initial=start)
     bar.update(k); bar.set_postfix(loss=f"{loss:.4f}"); bar.close()
@@ -67,10 +67,10 @@ def host_loop(
     show `postfix(metrics)`, then `after_chunk(i, state, metrics, out_of_time)` (logging, checkpoints, checks that
     raise). Stops early after `stop_after` chunks (tests simulating an interrupted run) or at the first chunk boundary
     past `time_budget_s` wall seconds counted from `started` (default: the call). `fetch(metrics)`: how metrics reach
-the host (default np.asarray per leaf; adaptation gathers arrays spread over processes). Closes `bar` unless
-`close_bar` is False (a bar shared by several loops). budget_before_chunk: stop *before* a chunk that would end past
-the budget (elapsed + the fastest chunk so far; the first chunk always runs) rather than after the first chunk past
-it — for a lease that kills the process at its end. Not jittable."""
+    the host (default np.asarray per leaf; adaptation gathers arrays spread over processes). Closes `bar` unless
+    `close_bar` is False (a bar shared by several loops). budget_before_chunk: stop *before* a chunk that would end
+    past the budget (elapsed + the fastest chunk so far; the first chunk always runs) rather than after the first
+    chunk past it — for a lease that kills the process at its end. Not jittable."""
     started = time.perf_counter() if started is None else started
     history, times, out_of_time = [], [], False
     try:
