@@ -117,7 +117,7 @@ stage_guidance() {  # the control's and oracle's PLE files again at other guidan
               --sample.n-steps 10 --sample.noise-scale $NOISE --no-progress"
   [ -f "$d/diffuser.json" ] || $PLE evaluate $eval --method diffuser --out "$d/diffuser.json"
   for f in "control-contrastive-seed$fs/adapted-ple.json:contrastive" "control-paper-seed$fs/adapted-ple.json:paper" \
-           "oracle-seed$fs/oracle.json:oracle" "oracle-seed$fs/label-mean.json:label-mean"; do
+           "oracle-seed$fs${V:+-v$V}/oracle.json:oracle" "oracle-seed$fs${V:+-v$V}/label-mean.json:label-mean"; do
     local src=$RES/${f%%:*} name=${f##*:}
     [ -f "$src" ] || { echo "guidance: skip $name (no $src)"; continue; }
     [ -f "$d/$name.json" ] || $PLE evaluate $eval --method ple --ple "$src" --sample.u "$gu" --sample.v "$gv" --out "$d/$name.json"
