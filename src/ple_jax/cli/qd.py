@@ -15,7 +15,7 @@ from typing import Annotated, ClassVar, Union
 
 import tyro
 
-from ple_jax.qd.map_elites import QDConfig
+from ple_jax.qd.config import QDConfig
 
 
 @dataclasses.dataclass(frozen=True)

@@ -82,8 +82,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from ple_jax.behavior import PolicyNetwork, load_snapshot, make_policy_fn, params_template, read_index
 from ple_jax.data.d4rl import describe_d4rl
 from ple_jax.data.scores import d4rl_reference
+from ple_jax.envs import FreshAutoResetWrapper, make_env, step_transition
 from ple_jax.errors import PleInputError, require
 from ple_jax.progress import progress_bar
 from ple_jax.tasks import REGISTRY, dataset_tasks
@@ -240,10 +242,6 @@ def _programs(task: str, network, num_envs: int, chunk_steps: int, episode_lengt
     resets: an MJX compile costs minutes on a loaded 2-core CPU); then chunk_steps steps with actions
     uniform in the actuator range (use_random) or sampled from the policy, keys fold_in(key, t).
     """
-    # lazy: mujoco / MJX and brax load only where a rollout runs (reading or describing a built file needs neither)
-    from ple_jax.behavior import make_policy_fn
-    from ple_jax.envs import FreshAutoResetWrapper, make_env, step_transition
-
     env = FreshAutoResetWrapper(make_env(task, episode_length=episode_length), episode_length)
     ctrl = np.asarray(env.env.mj_model.actuator_ctrlrange, np.float32)  # [A, 2]
     low, high = jnp.asarray(ctrl[:, 0]), jnp.asarray(ctrl[:, 1])
@@ -468,8 +466,6 @@ MEDIUM_KINDS = ("medium", "medium-replay", "medium-expert")
 
 def _load_run(task: str, policies: Path) -> dict:
     """index.json of a policy run, checked against the task's env."""
-    # lazy: mujoco / MJX and brax load only where a rollout runs (reading or describing a built file needs neither)
-    from ple_jax.behavior import read_index
 
     require(policies.is_dir(), f"{policies}: policy directory not found (train one with experiments/train_behavior.py, or pass --policies DIR)")
     index = read_index(policies)
@@ -488,8 +484,6 @@ def _load_run(task: str, policies: Path) -> dict:
 @functools.lru_cache(maxsize=None)
 def _env_sizes(task: str) -> tuple[int, int, int, int]:
     """(S, A, nq, nv) of a task."""
-    # lazy: mujoco / MJX and brax load only where a rollout runs (reading or describing a built file needs neither)
-    from ple_jax.envs import make_env
 
     m = make_env(task).mj_model
     return m.nq - 1 + m.nv, m.nu, m.nq, m.nv
@@ -520,8 +514,6 @@ def build_dataset(
     snapshot (sha256), budget, config and library versions is copied instead of rolled out again, which
     gives the same bytes. Every check runs before any rollout; a failed build leaves `out` as it was.
     """
-    # lazy: mujoco / MJX and brax load only where a rollout runs (reading or describing a built file needs neither)
-    from ple_jax.behavior import PolicyNetwork, load_snapshot, params_template
 
     task, kind = parse_name(name)
     name = f"{task}-{kind}"

@@ -213,14 +213,6 @@ def load_d4rl(path: str | os.PathLike, horizon: int = 1) -> tuple[D4RLData, Load
     return data, report
 
 
-def load_dataset(path: str | os.PathLike, horizon: int) -> tuple[D4RLData, LoadReport]:
-    """The dataset a command names, a path or a `d4rl:` / `minari:` / `ple:` name: ple_jax.data.sources.load_dataset
-    (a missing plain path is refused as "<path>: dataset file not found"). Imported late: sources imports this module."""
-    from ple_jax.data.sources import load_dataset as load  # local: sources imports this module
-
-    return load(path, horizon)
-
-
 def describe_d4rl(path: str | os.PathLike) -> dict:
     """Counts and returns of any D4RL-layout file, with its JSON attrs (e.g. a `qd export`'s qd_run)."""
     import json
@@ -324,4 +316,4 @@ def save_d4rl(
         raise
 
 
-__all__ = ["D4RLData", "LoadReport", "load_d4rl", "load_dataset", "save_d4rl", "split_points", "pad_flat", "REQUIRED_KEYS", "OPTIONAL_KEYS"]
+__all__ = ["D4RLData", "LoadReport", "load_d4rl", "save_d4rl", "split_points", "pad_flat", "REQUIRED_KEYS", "OPTIONAL_KEYS"]

@@ -31,7 +31,6 @@ import numpy as np
 import jax.numpy as jnp
 from flax import struct
 
-from ple_jax.data.episodes import dataset_identity
 from ple_jax.errors import PleInputError, require
 from ple_jax.types import Array
 
@@ -253,37 +252,3 @@ def check_labels_dataset(recorded: dict | None, identity: dict, labels: str | os
         warnings.warn(msg + "; used anyway (--allow-dataset-mismatch)", stacklevel=2)
         return
     raise PleInputError(msg + "; pass --allow-dataset-mismatch to use it anyway")
-
-
-def labels_for_run(episodes, horizon: int, *, labels: str | os.PathLike | None = None, dataset: str | os.PathLike = "",
-                   users: tuple[str, ...] = (), allow_dataset_mismatch: bool = False, teacher_queries: int = 0, teacher_seed: int = 0,
-                   n_query: int = 0) -> tuple[dict[str, PreferenceLabels], str]:
-    """The users' labels a run on `episodes` uses -> ({user: PreferenceLabels}, source): the label file `labels`
-    (its `users`, default all; refused if it records another dataset than `dataset` unless allow_dataset_mismatch),
-    else `teacher_queries` pairs of PT's scripted teacher (one user 'teacher'); every user's pairs validated
-    against the episodes and cut to the first `n_query` (0: all). Messages name the commands' flags."""
-    if labels is not None:
-        found, h, recorded = load_label_file(labels)
-        require(h == horizon, f"{labels}: horizon {h} but the checkpoint's model.horizon is {horizon}")
-        check_labels_dataset(recorded, dataset_identity(episodes), labels, dataset, allow_dataset_mismatch)
-        names = list(users) or list(found)
-        unknown = [n for n in names if n not in found]
-        require(not unknown, f"{labels}: unknown users {unknown}; known: {sorted(found)}")
-        chosen = {n: found[n] for n in names}
-        source = str(labels)
-    else:
-        from ple_jax.data.teacher import scripted_teacher  # data/teacher.py imports this module
-
-        require(not users, "--users needs --labels")
-        chosen = {"teacher": scripted_teacher(teacher_seed, episodes, teacher_queries, horizon)}
-        source = f"scripted teacher (seed {teacher_seed})"
-    lengths = np.asarray(episodes.lengths)
-    out = {}
-    for name, lab in chosen.items():
-        validate_labels(lab, lengths, horizon, f"{source} users.{name}")
-        if n_query:
-            require(lab.num_pairs >= n_query, f"{source} users.{name}: {lab.num_pairs} pairs, fewer than --n-query {n_query}")
-            lab = lab.take(n_query)
-        out[name] = lab
-    return out, source
-

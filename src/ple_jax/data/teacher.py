@@ -15,19 +15,22 @@ segments whose returns differ only in the last float32 bit may break the other w
 
 Nesting: pair i is drawn from `fold_in(key, i)` alone, so the N = 10 query set is exactly the first 10 pairs
 of the N = 100 set drawn with the same key (10 ⊂ 25 ⊂ 50 ⊂ 100), and `PreferenceLabels.take(n)` slices it.
+
+`labels_for_run`: the labels a run uses, a label file's users or this teacher's pairs (one user "teacher").
 """
 
 from __future__ import annotations
 
 import functools
+import os
 
 import numpy as np
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from ple_jax.data.episodes import Episodes
-from ple_jax.data.labels import PreferenceLabels
+from ple_jax.data.episodes import Episodes, dataset_identity
+from ple_jax.data.labels import PreferenceLabels, check_labels_dataset, load_label_file, validate_labels
 from ple_jax.errors import require
 from ple_jax.types import Array, PRNGKey
 
@@ -128,3 +131,34 @@ def scripted_teacher(seed, episodes: Episodes, num_queries: int, query_length: i
 
 
 __all__ = ["QueryPairs", "TIES", "CHUNK", "as_key", "sample_query_pairs", "segment_returns", "reward_labels", "scripted_teacher"]
+
+
+def labels_for_run(episodes, horizon: int, *, labels: str | os.PathLike | None = None, dataset: str | os.PathLike = "",
+                   users: tuple[str, ...] = (), allow_dataset_mismatch: bool = False, teacher_queries: int = 0, teacher_seed: int = 0,
+                   n_query: int = 0) -> tuple[dict[str, PreferenceLabels], str]:
+    """The users' labels a run on `episodes` uses -> ({user: PreferenceLabels}, source): the label file `labels`
+    (its `users`, default all; refused if it records another dataset than `dataset` unless allow_dataset_mismatch),
+    else `teacher_queries` pairs of PT's scripted teacher (one user 'teacher'); every user's pairs validated
+    against the episodes and cut to the first `n_query` (0: all). Messages name the commands' flags."""
+    if labels is not None:
+        found, h, recorded = load_label_file(labels)
+        require(h == horizon, f"{labels}: horizon {h} but the checkpoint's model.horizon is {horizon}")
+        check_labels_dataset(recorded, dataset_identity(episodes), labels, dataset, allow_dataset_mismatch)
+        names = list(users) or list(found)
+        unknown = [n for n in names if n not in found]
+        require(not unknown, f"{labels}: unknown users {unknown}; known: {sorted(found)}")
+        chosen = {n: found[n] for n in names}
+        source = str(labels)
+    else:
+        require(not users, "--users needs --labels")
+        chosen = {"teacher": scripted_teacher(teacher_seed, episodes, teacher_queries, horizon)}
+        source = f"scripted teacher (seed {teacher_seed})"
+    lengths = np.asarray(episodes.lengths)
+    out = {}
+    for name, lab in chosen.items():
+        validate_labels(lab, lengths, horizon, f"{source} users.{name}")
+        if n_query:
+            require(lab.num_pairs >= n_query, f"{source} users.{name}: {lab.num_pairs} pairs, fewer than --n-query {n_query}")
+            lab = lab.take(n_query)
+        out[name] = lab
+    return out, source

@@ -24,7 +24,8 @@ from ple_jax.adapt.sweep import sweep_adapt
 from ple_jax.baselines.base import make_data
 from ple_jax.checkpoint import write_json_atomic
 from ple_jax.config import fit_chunk, jsonable
-from ple_jax.data.labels import labels_for_run, to_winner_loser, user_ids
+from ple_jax.data.labels import to_winner_loser, user_ids
+from ple_jax.data.teacher import labels_for_run
 from ple_jax.errors import require
 from ple_jax.evaluate.agents import diffusion_agent, ple_eps_builder, ple_states
 from ple_jax.evaluate.plots import min_span, widen_to

@@ -27,7 +27,8 @@ from ple_jax.baselines.registry import METHOD_NAMES, METHODS
 from ple_jax.checkpoint import write_json_atomic
 from ple_jax.config import fit_chunk, jsonable, to_dict
 from ple_jax.data.episodes import dataset_identity
-from ple_jax.data.labels import labels_for_run, to_winner_loser, user_ids
+from ple_jax.data.labels import to_winner_loser, user_ids
+from ple_jax.data.teacher import labels_for_run
 from ple_jax.errors import require
 from ple_jax.evaluate.plots import plot_people_utility
 from ple_jax.evaluate.results import paired_difference, utility_entry, write_results

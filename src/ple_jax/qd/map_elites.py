@@ -29,54 +29,25 @@ import textwrap
 import time
 from pathlib import Path
 
+import h5py
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ple_jax import checkpoint as ckpt
+from ple_jax.behavior import make_policy_fn
+from ple_jax.behavior.snapshots import load_snapshot, params_template
+from ple_jax.data.build import default_policies
+from ple_jax.data.d4rl import save_d4rl
+from ple_jax.data.episodes import from_arrays
+from ple_jax.envs import make_env
 from ple_jax.errors import require
 from ple_jax.progress import host_loop, progress_bar
+from ple_jax.qd.config import QDConfig
 from ple_jax.tasks.walker2d import walker_feet
 from ple_jax.types import Array
 
 FORMAT = "ple_jax.qd/1"
-
-
-@dataclasses.dataclass(frozen=True)
-class QDConfig:
-    """iterations: MAP-Elites generations (batch_size offspring each) · grid: cells per descriptor axis ·
-    episode_length: env steps per evaluation (gymnasium's limit: 1000) · policies / snapshot: the seed policy."""
-
-    task: str = "walker2d"
-    policies: str = ""
-    """behaviour-policy directory (default: the checkout's experiments/behavior_policies/<task>)"""
-    snapshot: str = "expert"
-    iterations: int = 500
-    batch_size: int = 256
-    grid: int = 16
-    episode_length: int = 1000
-    init_sigma: float = 0.02
-    iso_sigma: float = 0.005
-    line_sigma: float = 0.05
-    contact_height: float = 0.08
-    """ankle height (m) below which a foot counts as touching the ground (flat foot: ≈ 0.05–0.06)"""
-    checkpoint_every: int = 25
-    seed: int = 0
-
-    def validate(self) -> "QDConfig":
-        require(self.task == "walker2d", f"qd: only walker2d has a gait descriptor (feet contact), got task {self.task!r}")
-        require(self.iterations >= 0 and self.batch_size >= 1 and self.grid >= 2, "qd: iterations >= 0, batch_size >= 1, grid >= 2")
-        require(self.episode_length >= 1 and self.checkpoint_every >= 1, "qd: episode_length and checkpoint_every must be >= 1")
-        require(min(self.init_sigma, self.iso_sigma, self.line_sigma) >= 0, "qd: init_sigma, iso_sigma, line_sigma must be >= 0")
-        require(self.contact_height > 0, f"qd: contact_height must be > 0, got {self.contact_height}")
-        return self
-
-    def identity(self) -> dict:
-        """What a resumed run must share with the checkpoint (iterations and checkpoint_every may change)."""
-        d = dataclasses.asdict(self)
-        for k in ("iterations", "checkpoint_every"):
-            d.pop(k)
-        return d
 
 
 def feet_contact(obs: Array, alive: Array, contact_height: float) -> Array:
@@ -109,11 +80,6 @@ def make_episode_fn(env, act, normalizer, episode_length: int):
 
 
 def _seed_policy(cfg: QDConfig):
-    # lazy: cli/qd.py imports QDConfig from this module to parse arguments (a fast `ple-jax qd --help`)
-    from ple_jax.behavior import make_policy_fn
-    from ple_jax.behavior.snapshots import load_snapshot
-    from ple_jax.data.build import default_policies
-
     snap = load_snapshot(Path(cfg.policies) if cfg.policies else default_policies(cfg.task), cfg.snapshot)
     return snap, make_policy_fn(snap.network, deterministic=True)
 
@@ -131,9 +97,6 @@ def _built(cfg: QDConfig, env):
     from qdax.core.emitters.mutation_operators import isoline_variation
     from qdax.core.emitters.standard_emitters import MixingEmitter
     from qdax.core.map_elites import MAPElites
-
-    # lazy: cli/qd.py imports QDConfig from this module to parse arguments (a fast `ple-jax qd --help`)
-    from ple_jax.envs import make_env
 
     snap, act = _seed_policy(cfg)
     env = env or make_env(cfg.task, episode_length=cfg.episode_length)
@@ -250,9 +213,6 @@ def load_repertoire(run_dir: str | Path) -> tuple[dict, QDConfig, int]:
     step, meta = ckpt.read_meta(mngr)
     require("qd" in meta, f"{run_dir}: not a ple-jax qd run")
     cfg = QDConfig(**meta["qd"], iterations=step)
-    # lazy: cli/qd.py imports QDConfig from this module to parse arguments (a fast `ple-jax qd --help`)
-    from ple_jax.behavior.snapshots import params_template
-
     snap, _ = _seed_policy(cfg)
     policy = params_template(snap.network)[1]
     c = cfg.grid * cfg.grid
@@ -342,13 +302,6 @@ def export_dataset(run_dir: str | Path, out: str | Path, episodes: int = 800, mi
     chunking gives the same episodes to float rounding, so it is recorded in the file's qd_run attrs). On a
     GPU the walker step is latency-bound at a few hundred environments (docs/LABELLING.md), so one call for the
     whole export costs about what one chunk of 256 did."""
-    import h5py
-
-    # lazy: cli/qd.py imports QDConfig from this module to parse arguments (a fast `ple-jax qd --help`)
-    from ple_jax.data.d4rl import save_d4rl
-    from ple_jax.data.episodes import from_arrays
-    from ple_jax.envs import make_env
-
     payload, cfg, it = load_repertoire(run_dir)
     cells, floor = export_cells(payload["fitnesses"], min_return, run_dir)
     require(episodes >= 1, f"episodes must be >= 1, got {episodes}")
