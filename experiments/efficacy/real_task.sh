@@ -124,7 +124,7 @@ stage_guidance() {  # the control's and oracle's PLE files again at other guidan
   done
 }
 stage_summary() {
-  python experiments/efficacy/real_task_summary.py --task "$TASK" --results "$RES"
+  python experiments/efficacy/real_task_summary.py --task "$TASK" --results "$RES" ${V:+--report-v "$V"}
   python experiments/efficacy/summarize.py > /dev/null
 }
 stage_out() {  # a device call: results and the latest checkpoint back through $OUT (15 MB parts)

@@ -74,6 +74,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", required=True)
     ap.add_argument("--results", required=True, type=Path)
+    ap.add_argument("--report-v", default="1.0", help="the guidance strength whose control is the task's reported PLE row "
+                    "(real_task.sh's V; default 1.0, the script's default; another v only when its control was the one run)")
     a = ap.parse_args()
     res = a.results.resolve()
     name = res.name  # <task>-medium-expert, or a variant's folder beside it (…-gpu)
@@ -100,7 +102,8 @@ def main() -> None:
         seed, _, v = d.name.rsplit("seed", 1)[1].partition("-v")
         controls.setdefault(v or "1.0", []).append(int(seed))
     sections = {f"v{v}": control_section(res, seeds, "" if v == "1.0" else f"-v{v}") for v, seeds in sorted(controls.items())}
-    default = sections.get("v1.0", control_section(res, [], ""))
+    report_v = f"{float(a.report_v):.1f}" if a.report_v.replace(".", "", 1).isdigit() else a.report_v
+    default = sections.get(f"v{report_v}", control_section(res, [], ""))
     # the oracle stage: z from the top / bottom episodes by return, and the teacher's label-mean, closed loop
     oracle = {}
     for d in sorted(res.glob("oracle-seed*")):
@@ -112,14 +115,19 @@ def main() -> None:
                     "normalized_mean": u["normalized_mean"], "return_mean": u["return_mean"], "return_se": u["return_se"],
                     "reward_per_step_mean": float(rate.mean()),
                     "length_mean": u["length_mean"], "file": str(f.relative_to(ROOT))}
+                # paired with the unadapted planner's reference file when it ran from the same starts (same seeds, episodes)
+                theirs = [] if ref is None else np.asarray(next(iter(ref["users"].values()))["returns"], np.float64).ravel().tolist()
+                if ref is not None and doc["seeds"] == ref["seeds"] and len(theirs) == rate.size:
+                    oracle[d.name][f"{f.stem.removesuffix('-results')}:{user}"]["minus_unadapted_return"] = paired_difference(
+                        np.asarray(u["returns"], np.float64).ravel().tolist(), theirs)
     # real_task.sh's guidance stage: the same PLE files at other guidance weights (u, v), each paired with the unadapted planner
     # evaluated in the same folder from the same starts
     guidance = {}
     for d in sorted(res.glob("guidance-*-seed*")):
-        ref = d / "diffuser.json"
-        if not ref.is_file():
+        base_file = d / "diffuser.json"
+        if not base_file.is_file():
             continue
-        base = next(iter(json.loads(ref.read_text())["users"].values()))
+        base = next(iter(json.loads(base_file.read_text())["users"].values()))
         b_ret, b_len = (np.asarray(base[k], np.float64).ravel() for k in ("returns", "lengths"))
         rows = {}
         for f in sorted(d.glob("*.json")):
@@ -128,21 +136,24 @@ def main() -> None:
                 ret, ln = (np.asarray(u[k], np.float64).ravel() for k in ("returns", "lengths"))
                 row = {"file": str(f.relative_to(ROOT)), "return_mean": float(ret.mean()), "return_se": u["return_se"],
                        "length_mean": float(ln.mean()), "reward_per_step_mean": float((ret / np.maximum(ln, 1)).mean())}
-                if f != ref and ret.shape == b_ret.shape:
+                if f != base_file and ret.shape == b_ret.shape:
                     row["minus_diffuser_return"] = paired_difference(ret.tolist(), b_ret.tolist())
                     row["minus_diffuser_reward_per_step"] = paired_difference((ret / np.maximum(ln, 1)).tolist(), (b_ret / np.maximum(b_len, 1)).tolist())
                 rows[f.stem if f.stem == "diffuser" else f"{f.stem}:{user}"] = row
         guidance[d.name] = rows
     # how far each inverted z_w lands from the oracle's (the top-decile episodes' mean embedding) and from the bottom's
     z_distance = {}
-    orc = res / "oracle-seed0" / "oracle.json"
+    orc = next((d / "oracle.json" for d in sorted(res.glob("oracle-seed0*")) if (d / "oracle.json").is_file()), res / "oracle-seed0" / "oracle.json")
     if orc.is_file():
+        z_distance["oracle_file"] = str(orc.relative_to(ROOT))
         o = json.loads(orc.read_text())["users"]["top-decile"]
         top, bottom = np.asarray(o["z_w"]), np.asarray(o["z_l"])
         z_distance["top_to_bottom_decile"] = float(np.linalg.norm(top - bottom))
         for k in ("contrastive", "paper"):
-            f = res / f"control-{k}-seed0" / "adapted-ple.json"
+            f = next((d / "adapted-ple.json" for d in sorted(res.glob(f"control-{k}-seed0*")) if (d / "adapted-ple.json").is_file()),
+                     res / f"control-{k}-seed0" / "adapted-ple.json")  # the default v's folder first (no -v suffix sorts first)
             if f.is_file():
+                z_distance[f"{k}_file"] = str(f.relative_to(ROOT))
                 z = np.asarray(next(iter(json.loads(f.read_text())["users"].values()))["z_w"])
                 z_distance[f"{k}_z_w_to_top_decile"] = float(np.linalg.norm(z - top))
                 z_distance[f"{k}_z_w_to_bottom_decile"] = float(np.linalg.norm(z - bottom))
@@ -151,7 +162,8 @@ def main() -> None:
         "oracle": oracle,
         "guidance": guidance,
         "z_distance": z_distance,
-        **default,  # the control at the script's default guidance v = 1.0
+        "reported_v": report_v,
+        **default,  # the control at the reported guidance v (--report-v; the script's default 1.0)
         "selected": {s: json.loads((res / f"select-seed{s}.json").read_text())["best"] for s in default["seeds"] if (res / f"select-seed{s}.json").is_file()},
         "controls": sections,  # every guidance strength v run: {"v1.0": ..., "v0.2": ...}
         "dataset_return": dataset_return,

@@ -12,7 +12,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "experiments" / "results" / "efficacy"
-REAL_TASKS = ("hopper-medium-expert", "hopper-medium-expert-gpu", "walker2d-medium-expert")  # result folders, CPU- and GPU-scale
+REAL_TASKS = ("hopper-medium-expert-gpu-582k", "hopper-medium-expert", "hopper-medium-expert-gpu", "walker2d-medium-expert")  # result folders, CPU- and GPU-scale (newest first)
 
 
 def plan_tracking_section() -> list[dict]:
@@ -216,9 +216,11 @@ def real_task_lines(name: str, sec: dict) -> list[str]:
     for run, rows in (sec.get("oracle") or {}).items():
         lines += ["", f"Fixed z closed loop ({run}: `oracle` z from the top / bottom episodes by return, an upper reference that sees returns; "
                   "`label-mean` from the teacher's labels only), the control's sampler:", "",
-                  "| z | normalized | return | mean length | reward per step |", "|---|---:|---:|---:|---:|"]
+                  "| z | normalized | return | mean length | reward per step | paired Δ return to the unadapted noise1.0-replan4 |", "|---|---:|---:|---:|---:|---:|"]
         lines += [f"| {k} | {v['normalized_mean']:.1f} | {v['return_mean']:.0f} ± {v['return_se']:.0f} | {v['length_mean']:.0f} | "
-                  + ("—" if v.get("reward_per_step_mean") is None else f"{v['reward_per_step_mean']:.2f}") + " |" for k, v in rows.items()]
+                  + ("—" if v.get("reward_per_step_mean") is None else f"{v['reward_per_step_mean']:.2f}") + " | "
+                  + ("—" if v.get("minus_unadapted_return") is None else f"{v['minus_unadapted_return']['mean']:+.0f} ± {v['minus_unadapted_return']['se']:.0f}")
+                  + " |" for k, v in rows.items()]
     for run, rows in (sec.get("guidance") or {}).items():
         lines += ["", f"The same z without classifier-free extrapolation ({run}: `experiments/efficacy/real_task.sh guidance`; every row from the "
                   "same start states as the unadapted one; paired differences mean ± s.e.):", "",
@@ -229,7 +231,7 @@ def real_task_lines(name: str, sec: dict) -> list[str]:
                          + ("—" if d is None else f"{d['mean']:+.0f} ± {d['se']:.0f}") + " | " + ("—" if r is None else f"{r['mean']:+.2f} ± {r['se']:.2f}") + " |")
     zd = sec.get("z_distance") or {}
     if "top_to_bottom_decile" in zd:
-        lines += ["", "Where the inverted z_w lands (teacher seed 0, v 1.0; Euclidean in z): " + "; ".join(
+        lines += ["", f"Where the inverted z_w lands (teacher seed 0, {zd.get('contrastive_file', 'v 1.0')}; Euclidean in z): " + "; ".join(
             f"{k} {zd[f'{k}_z_w_to_top_decile']:.2f} from the oracle's top-decile z, {zd[f'{k}_z_w_to_bottom_decile']:.2f} from the bottom's"
             for k in ("contrastive", "paper") if f"{k}_z_w_to_top_decile" in zd) + f" (top to bottom decile: {zd['top_to_bottom_decile']:.2f})."]
     return lines
