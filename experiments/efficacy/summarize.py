@@ -230,7 +230,7 @@ def real_task_lines(name: str, sec: dict) -> list[str]:
             lines.append(f"| {k} | {v['return_mean']:.0f} ± {v['return_se']:.0f} | {v['length_mean']:.0f} | {v['reward_per_step_mean']:.2f} | "
                          + ("—" if d is None else f"{d['mean']:+.0f} ± {d['se']:.0f}") + " | " + ("—" if r is None else f"{r['mean']:+.2f} ± {r['se']:.2f}") + " |")
     zd = sec.get("z_distance") or {}
-    if "top_to_bottom_decile" in zd:
+    if "top_to_bottom_decile" in zd and any(f"{k}_z_w_to_top_decile" in zd for k in ("contrastive", "paper")):
         lines += ["", f"Where the inverted z_w lands (teacher seed 0, {zd.get('contrastive_file', 'v 1.0')}; Euclidean in z): " + "; ".join(
             f"{k} {zd[f'{k}_z_w_to_top_decile']:.2f} from the oracle's top-decile z, {zd[f'{k}_z_w_to_bottom_decile']:.2f} from the bottom's"
             for k in ("contrastive", "paper") if f"{k}_z_w_to_top_decile" in zd) + f" (top to bottom decile: {zd['top_to_bottom_decile']:.2f})."]
