@@ -5,6 +5,8 @@
         # stops after the last epoch that fits 400 s; the same command again continues from DIR/.resume
     python experiments/train_behavior.py --task hopper --steps 300000 --num-evals 31 --out DIR-medium \
         --medium-of experiments/behavior_policies/hopper   # D4RL's medium run: labels 'medium' at 1/3 of that expert
+    python experiments/train_behavior.py ... --medium-of experiments/behavior_policies/hopper --replay-out data/hopper-medium-replay-buffer.hdf5
+        # and its replay buffer up to 'medium' as a dataset (D4RL's medium-replay; ple_jax.data.replay)
     python experiments/train_behavior.py --task hopper --steps 600000 --num-evals 25 --num-envs 32 --batch-size 256 \
         --grad-updates-per-step 16 --num-eval-envs 8 --max-wall-s 1500 --out ...      # a CPU-sized run
 
@@ -17,6 +19,7 @@ import argparse
 import json
 
 from ple_jax.behavior import SACConfig, medium_target_of, train_behavior
+from ple_jax.data.replay import save_replay
 from ple_jax.tasks import dataset_tasks, get_task
 
 
@@ -42,6 +45,8 @@ def main() -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out if there is one (same settings but --max-wall-s)")
     p.add_argument("--resume-dir", help="training-state checkpoints (default OUT/.resume)")
     p.add_argument("--no-replay-checkpoint", action="store_true", help="checkpoint the learner only (a resume refills the buffer)")
+    p.add_argument("--replay-out", help="also write the replay buffer up to the 'medium' snapshot as a D4RL-layout file "
+                   "(D4RL's medium-replay; the buffer is sized to hold every step of the run, written when the run is done)")
     p.add_argument("--medium-of", help="an expert run: label 'medium' the snapshot closest to 1/3 of its best eval return "
                    "(a separate early run for the medium and medium-replay datasets, as D4RL's)")
     args = p.parse_args()
@@ -51,7 +56,10 @@ def main() -> None:
     cfg = SACConfig(**get_task(args.task).behavior).replace(**{k: v for k, v in overrides.items() if v is not None})
     run = train_behavior(args.task, cfg, args.out, progress=lambda e: print(_line(args.task, e), flush=True), resume=args.resume,
                          resume_dir=args.resume_dir, save_replay=not args.no_replay_checkpoint,
-                         medium_return=None if args.medium_of is None else medium_target_of(args.medium_of, cfg.medium_fraction))
+                         medium_return=None if args.medium_of is None else medium_target_of(args.medium_of, cfg.medium_fraction),
+                         keep_replay=args.replay_out is not None)
+    if args.replay_out is not None and run.transitions is not None:
+        print(json.dumps({"replay": args.replay_out, **save_replay(args.replay_out, run)}))
     print(json.dumps({"status": run.index["status"], "labels": run.index["labels"], "wall_s": run.index.get("wall_s"),
                       "resumes": run.index.get("resumes", [])}))
 

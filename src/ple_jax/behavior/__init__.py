@@ -7,10 +7,11 @@
 
 Modules: config (SACConfig, PolicyNetwork), sac (SACProgram: brax sac.train's algorithm with its
 state checkpointed), train (train_behavior), snapshots (format, writer,
-loaders, make_policy_fn), rollout (episode returns on the device).
+loaders, make_policy_fn), rollout (episode returns on the device), replay (the replay buffer as episodes).
 """
 
 from ple_jax.behavior.config import PolicyNetwork, SACConfig
+from ple_jax.behavior.replay import buffer_transitions, split_episodes
 from ple_jax.behavior.rollout import EpisodeStats, make_episode_returns
 from ple_jax.behavior.snapshots import (
     FORMAT,
@@ -31,6 +32,7 @@ __all__ = [
     "EpisodeStats",
     "PolicyNetwork",
     "SACConfig",
+    "buffer_transitions",
     "Snapshot",
     "find_record",
     "label_snapshots",
@@ -41,5 +43,6 @@ __all__ = [
     "medium_target_of",
     "params_template",
     "read_index",
+    "split_episodes",
     "train_behavior",
 ]

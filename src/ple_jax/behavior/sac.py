@@ -61,9 +61,12 @@ class SACState(NamedTuple):
 class SACProgram:
     """The jitted programs of one SAC run (env wrapped for training, networks, buffer, updates)."""
 
-    def __init__(self, env: Env, cfg: SACConfig, wrap_env):
-        """env: a brax Env; wrap_env(env, episode_length) -> the batched training env (VmapWrapper inside)."""
+    def __init__(self, env: Env, cfg: SACConfig, wrap_env, keep_history: bool = False):
+        """env: a brax Env; wrap_env(env, episode_length) -> the batched training env (VmapWrapper inside).
+        keep_history: size the buffer to hold every step of the run (the prefill's too; D4RL's medium-replay) instead
+        of brax's min(max_replay_size, num_timesteps), which drops the oldest rows once the run passes num_timesteps."""
         self.cfg = cfg
+        self.keep_history = keep_history
         self.env = wrap_env(env, cfg.episode_length)
         self.obs_size, self.action_size = env.observation_size, env.action_size
         require(isinstance(self.obs_size, int), "behavior: SAC needs a flat observation")
@@ -78,6 +81,7 @@ class SACProgram:
         dummy_obs, dummy_action = jnp.zeros((self.obs_size,)), jnp.zeros((self.action_size,))
         dummy = Transition(observation=dummy_obs, action=dummy_action, reward=0.0, discount=0.0, next_observation=dummy_obs,
                            extras={"state_extras": {"truncation": 0.0}, "policy_extras": {}})
+        self.dummy_transition = dummy  # the buffer's row layout (ravel_pytree order; behavior/replay.py reads rows back)
         self.buffer = replay_buffers.UniformSamplingQueue(
             max_replay_size=self.max_replay_size, dummy_data_sample=dummy,
             sample_batch_size=cfg.batch_size * cfg.grad_updates_per_step)
@@ -93,7 +97,13 @@ class SACProgram:
     # -- sizes (brax's arithmetic) -------------------------------------------------------------
     @property
     def max_replay_size(self) -> int:
-        return min(self.cfg.max_replay_size, self.cfg.num_timesteps)
+        brax = min(self.cfg.max_replay_size, self.cfg.num_timesteps)
+        return max(brax, self.total_env_steps) if self.keep_history else brax
+
+    @property
+    def total_env_steps(self) -> int:
+        """Env steps of the whole run: the prefill's and every epoch's (≥ num_timesteps by brax's rounding)."""
+        return (self.prefill_actor_steps + self.num_epochs * self.steps_per_epoch) * self.cfg.num_envs
 
     @property
     def prefill_actor_steps(self) -> int:

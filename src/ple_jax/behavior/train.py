@@ -38,6 +38,7 @@ from brax.envs.base import Env, Wrapper
 
 from ple_jax.behavior import sac
 from ple_jax.behavior.config import PolicyNetwork, SACConfig
+from ple_jax.behavior.replay import buffer_transitions
 from ple_jax.behavior.rollout import make_episode_returns
 from ple_jax.behavior.snapshots import PolicyParams, SnapshotWriter, make_policy_fn, read_index
 from ple_jax.checkpoint import check_same
@@ -52,6 +53,7 @@ class BehaviorRun(NamedTuple):
     directory: Path
     index: dict  # the final index.json (curve, snapshots, labels, status, resumes)
     params: PolicyParams | None  # the final (normalizer, policy) params; None when stopped early
+    transitions: dict | None = None  # keep_replay, trained to done in this call: the replay buffer in order (replay.buffer_transitions)
 
 
 class _KeepMetrics(Wrapper):
@@ -112,6 +114,7 @@ def train_behavior(
     resume_dir: str | os.PathLike | None = None,
     save_replay: bool = True,
     medium_return: float | None = None,
+    keep_replay: bool = False,
 ) -> BehaviorRun:
     """Train SAC on `env` (a brax Env or a task name for make_env) and snapshot every evaluation.
 
@@ -125,7 +128,9 @@ def train_behavior(
     progress: called after each evaluation with its curve entry (env_steps, eval_return, eval_return_std,
     eval_length, wall_s, sps, critic_loss, actor_loss, alpha; 'snapshot': name, or None at step 0).
     Returns the directory, the final index (index['status'] is 'done', or 'stopped: max_wall_s' when
-    cfg.max_wall_s ended the run early) and the final params when done. Not jittable.
+    cfg.max_wall_s ended the run early), the final params when done and, with keep_replay, the whole replay buffer
+    in insertion order when done (D4RL's medium-replay: replay.split_episodes up to the medium snapshot's env
+    steps; max_replay_size must hold every step). Not jittable.
     """
     cfg = cfg.validate()
     if isinstance(env, str):
@@ -135,7 +140,7 @@ def train_behavior(
     network = PolicyNetwork(env.observation_size, env.action_size, tuple(cfg.hidden_layer_sizes), cfg.normalize_observations)
     directory = Path(directory)
     resume_dir = Path(resume_dir) if resume_dir is not None else directory / RESUME_DIR
-    program = sac.SACProgram(env, cfg, training_wrapper(cfg.fresh_resets))
+    program = sac.SACProgram(env, cfg, training_wrapper(cfg.fresh_resets), keep_history=keep_replay)
     evaluate = jax.jit(make_episode_returns(env, make_policy_fn(network, cfg.deterministic_eval), cfg.num_eval_envs, cfg.episode_length))
     meta = {
         "task": task or type(env).__name__,
@@ -143,12 +148,15 @@ def train_behavior(
         "eval": {"deterministic": cfg.deterministic_eval, "episodes": cfg.num_eval_envs, "episode_length": cfg.episode_length},
         "device": jax.devices()[0].device_kind,
         "backend": jax.default_backend(),
+        **({"replay_history": True} if keep_replay else {}),  # the buffer holds every step: a resume must keep it so
     }
     t0 = time.perf_counter()
     continuing = resume and (directory / "index.json").exists()
     if continuing:
         writer = SnapshotWriter.reopen(directory)
         check_same(writer.index["sac"], cfg.to_json(), str(directory), ignore=("max_wall_s",))
+        require(bool(writer.index.get("replay_history")) == keep_replay,
+                f"{directory}: the run was started with keep_replay={bool(writer.index.get('replay_history'))} (its buffer's size), not {keep_replay}")
         require(writer.medium_return == medium_return,
                 f"{directory}: the run was started with medium_return {writer.medium_return}, not {medium_return}")
         if writer.index["status"] == "done":
@@ -206,4 +214,5 @@ def train_behavior(
     (state, epoch), status = end.state, "stopped: max_wall_s" if end.out_of_time else "done"
     index = writer.finish(status, wall_s=round(wall0 + time.perf_counter() - t0, 2))
     params = jax.device_get(sac.policy_params(state)) if status == "done" else None
-    return BehaviorRun(directory, index, params)
+    transitions = buffer_transitions(program, state) if keep_replay and status == "done" else None
+    return BehaviorRun(directory, index, params, transitions)
