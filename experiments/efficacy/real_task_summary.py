@@ -102,7 +102,7 @@ def main() -> None:
         seed, _, v = d.name.rsplit("seed", 1)[1].partition("-v")
         controls.setdefault(v or "1.0", []).append(int(seed))
     sections = {f"v{v}": control_section(res, seeds, "" if v == "1.0" else f"-v{v}") for v, seeds in sorted(controls.items())}
-    report_v = f"{float(a.report_v):.1f}" if a.report_v.replace(".", "", 1).isdigit() else a.report_v
+    report_v = a.report_v  # as the folders spell it (control-…-v<V>, V as given to real_task.sh), "1.0" for no suffix
     default = sections.get(f"v{report_v}", control_section(res, [], ""))
     # the oracle stage: z from the top / bottom episodes by return, and the teacher's label-mean, closed loop
     oracle = {}
