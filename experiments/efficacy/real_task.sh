@@ -86,9 +86,10 @@ stage_control() {  # V set: folders control-<k>-seed<S>-v<V> (a guidance-strengt
     beta=${BETA:-$(chosen beta "$s")}; u=${U:-$(chosen u "$s")}
     $PLE compare $COMMON --methods ple diffuser $EXT --adapt.beta "$beta" --sample.u "$u" --teacher-seed "$s" --seed "$s" \
       --out "$RUN/control-contrastive-seed$s$tag"
-    $PLE compare $COMMON --methods ple --teacher-seed "$s" --seed "$s" --out "$RUN/control-paper-seed$s$tag"
-    for k in contrastive paper; do
+    [ "${PAPER:-1}" = 0 ] || $PLE compare $COMMON --methods ple --teacher-seed "$s" --seed "$s" --out "$RUN/control-paper-seed$s$tag"
+    for k in contrastive paper; do  # PAPER=0: the extension's compare only (the paper arm's folder is then not written)
       d=control-$k-seed$s$tag
+      [ -d "$RUN/$d" ] || continue
       mkdir -p "$RES/$d"; cp "$RUN/$d/compare.json" "$RUN/$d/compare.md" "$RES/$d/"
       cp "$RUN"/$d/results/*.json "$RUN/$d/adapted-ple.json" "$RES/$d/"  # per-episode returns (paired differences), the inverted z
     done
@@ -124,7 +125,8 @@ stage_guidance() {  # the control's and oracle's PLE files again at other guidan
   done
 }
 stage_summary() {
-  python experiments/efficacy/real_task_summary.py --task "$TASK" --results "$RES" ${V:+--report-v "$V"}
+  python experiments/efficacy/real_task_summary.py --task "$TASK" --results "$RES" ${V:+--report-v "$V"} \
+    --command "TASK=$TASK SCALE=$SCALE RUN=$RUN RES=$RES${V:+ V=$V} EPISODES=$EPISODES SEEDS=\"${SEEDS:-0 1 2}\" experiments/efficacy/real_task.sh select control"
   python experiments/efficacy/summarize.py > /dev/null
 }
 stage_out() {  # a device call: results and the latest checkpoint back through $OUT (15 MB parts)

@@ -74,6 +74,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", required=True)
     ap.add_argument("--results", required=True, type=Path)
+    ap.add_argument("--command", default=None, help="the command that wrote the folder's control files (real_task.sh passes its own)")
     ap.add_argument("--report-v", default="1.0", help="the guidance strength whose control is the task's reported PLE row "
                     "(real_task.sh's V; default 1.0, the script's default; another v only when its control was the one run)")
     a = ap.parse_args()
@@ -168,7 +169,7 @@ def main() -> None:
         "controls": sections,  # every guidance strength v run: {"v1.0": ..., "v0.2": ...}
         "dataset_return": dataset_return,
         "imitation": imitation,
-        "command": f"TASK={a.task} experiments/efficacy/real_task.sh data pretrain imitation select control summary",
+        "command": a.command or f"TASK={a.task} experiments/efficacy/real_task.sh data pretrain imitation select control summary",
     }
     (EFF / f"{name}.json").write_text(json.dumps(out, indent=1) + "\n")
     imit_path = EFF / "imitation.json"

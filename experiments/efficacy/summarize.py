@@ -152,6 +152,20 @@ def paper_u_lines(sec: dict) -> list[str]:
     return lines
 
 
+def positive_controls() -> dict:
+    """Per task, the result of record: the newest folder of REAL_TASKS (listed newest first) whose control stage ran,
+    with its per-seed normalised scores at its reported guidance v."""
+    out = {}
+    for k in REAL_TASKS:
+        sec = file_section(k)
+        task = k.split("-medium-expert")[0] + "-medium-expert"
+        if sec["status"] == "run" and sec.get("seeds") and task not in out:
+            out[task] = {"folder": k, "reported_v": sec.get("reported_v", "1.0"), "seeds": sec["seeds"], "ple": sec["ple"],
+                         "ple_paper": sec["ple_paper"], "diffuser": sec["diffuser"], "ple_minus_diffuser": sec.get("ple_minus_diffuser"),
+                         "paired_return_difference": sec.get("paired_return_difference"), "command": sec.get("command")}
+    return out
+
+
 def file_section(name: str) -> dict:
     """A real-task section written by its own experiment as <name>.json (see experiments/efficacy/README)."""
     path = RESULTS / f"{name}.json"
@@ -270,6 +284,7 @@ def main() -> None:
         "demo": demo_section(),
         "demo_paper_u": paper_u_section(),
         **{k: file_section(k) for k in REAL_TASKS},
+        "positive_controls": positive_controls(),
         "plan_tracking": plan_tracking_section(),
         "imitation": file_section("imitation"),
         "qd-walker-people": file_section("qd-walker-people"),
