@@ -87,6 +87,7 @@ def main() -> None:
     imitation = {}
     ref_file = res / "imitation" / f"{IMITATION_REFERENCE}.json"
     ref = json.loads(ref_file.read_text()) if ref_file.is_file() else None
+    ref_returns = [] if ref is None else np.asarray(next(iter(ref["users"].values()))["returns"], np.float64).ravel().tolist()
     for f in sorted((res / "imitation").glob("*.json")):
         doc = json.loads(f.read_text())
         user = next(iter(doc["users"].values()))
@@ -96,8 +97,7 @@ def main() -> None:
                              "checkpoint_step": doc["config"].get("checkpoint_step")}
         if ref is not None and f != ref_file and doc["seeds"] == ref["seeds"] and doc["summary"]["episodes"] == ref["summary"]["episodes"]:
             mine = np.asarray(user["returns"], np.float64).ravel().tolist()
-            theirs = np.asarray(next(iter(ref["users"].values()))["returns"], np.float64).ravel().tolist()
-            imitation[f.stem][f"minus_{IMITATION_REFERENCE}_return"] = paired_difference(mine, theirs)
+            imitation[f.stem][f"minus_{IMITATION_REFERENCE}_return"] = paired_difference(mine, ref_returns)
     controls = {}
     for d in sorted(res.glob("control-contrastive-seed*")):  # control-contrastive-seed<S>[-v<V>]
         seed, _, v = d.name.rsplit("seed", 1)[1].partition("-v")
@@ -117,10 +117,9 @@ def main() -> None:
                     "reward_per_step_mean": float(rate.mean()),
                     "length_mean": u["length_mean"], "file": str(f.relative_to(ROOT))}
                 # paired with the unadapted planner's reference file when it ran from the same starts (same seeds, episodes)
-                theirs = [] if ref is None else np.asarray(next(iter(ref["users"].values()))["returns"], np.float64).ravel().tolist()
-                if ref is not None and doc["seeds"] == ref["seeds"] and len(theirs) == rate.size:
+                if ref is not None and doc["seeds"] == ref["seeds"] and len(ref_returns) == rate.size:
                     oracle[d.name][f"{f.stem.removesuffix('-results')}:{user}"]["minus_unadapted_return"] = paired_difference(
-                        np.asarray(u["returns"], np.float64).ravel().tolist(), theirs)
+                        np.asarray(u["returns"], np.float64).ravel().tolist(), ref_returns)
     # real_task.sh's guidance stage: the same PLE files at other guidance weights (u, v), each paired with the unadapted planner
     # evaluated in the same folder from the same starts
     guidance = {}
