@@ -77,6 +77,8 @@ def main() -> None:
     ap.add_argument("--command", default=None, help="the command that wrote the folder's control files (real_task.sh passes its own)")
     ap.add_argument("--report-v", default="1.0", help="the guidance strength whose control is the task's reported PLE row "
                     "(real_task.sh's V; default 1.0, the script's default; another v only when its control was the one run)")
+    ap.add_argument("--oracle", type=Path, default=None, help="the oracle.json the inverted z are measured against (default: "
+                    "the folder's own oracle-seed0*/oracle.json; another folder's when the control reran on the same checkpoint)")
     a = ap.parse_args()
     res = a.results.resolve()
     name = res.name  # <task>-medium-expert, or a variant's folder beside it (…-gpu)
@@ -143,7 +145,8 @@ def main() -> None:
         guidance[d.name] = rows
     # how far each inverted z_w lands from the oracle's (the top-decile episodes' mean embedding) and from the bottom's
     z_distance = {}
-    orc = next((d / "oracle.json" for d in sorted(res.glob("oracle-seed0*")) if (d / "oracle.json").is_file()), res / "oracle-seed0" / "oracle.json")
+    orc = a.oracle.resolve() if a.oracle else next(
+        (d / "oracle.json" for d in sorted(res.glob("oracle-seed0*")) if (d / "oracle.json").is_file()), res / "oracle-seed0" / "oracle.json")
     if orc.is_file():
         z_distance["oracle_file"] = str(orc.relative_to(ROOT))
         o = json.loads(orc.read_text())["users"]["top-decile"]
@@ -157,6 +160,10 @@ def main() -> None:
                 z = np.asarray(next(iter(json.loads(f.read_text())["users"].values()))["z_w"])
                 z_distance[f"{k}_z_w_to_top_decile"] = float(np.linalg.norm(z - top))
                 z_distance[f"{k}_z_w_to_bottom_decile"] = float(np.linalg.norm(z - bottom))
+        # every control folder's inverted z_w: {"contrastive-seed1-v0": distance to the top decile, ...}
+        z_distance["z_w_to_top_decile"] = {
+            d.name.removeprefix("control-"): float(np.linalg.norm(np.asarray(next(iter(json.loads((d / "adapted-ple.json").read_text())["users"].values()))["z_w"]) - top))
+            for d in sorted(res.glob("control-*-seed*")) if (d / "adapted-ple.json").is_file()}
     out = {
         "task": name,
         "oracle": oracle,
@@ -172,9 +179,10 @@ def main() -> None:
     }
     (EFF / f"{name}.json").write_text(json.dumps(out, indent=1) + "\n")
     imit_path = EFF / "imitation.json"
-    imit = json.loads(imit_path.read_text()) if imit_path.is_file() else {}
-    imit[name] = {"dataset_return": dataset_return, "unadapted_return": {k: v["return_mean"] for k, v in imitation.items()}, "settings": imitation}
-    imit_path.write_text(json.dumps(imit, indent=1) + "\n")
+    if imitation:  # a folder of control reruns only (no imitation stage) adds nothing there
+        imit = json.loads(imit_path.read_text()) if imit_path.is_file() else {}
+        imit[name] = {"dataset_return": dataset_return, "unadapted_return": {k: v["return_mean"] for k, v in imitation.items()}, "settings": imitation}
+        imit_path.write_text(json.dumps(imit, indent=1) + "\n")
     print(json.dumps(out, indent=1))
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "experiments" / "results" / "efficacy"
-REAL_TASKS = ("hopper-medium-expert-gpu-582k", "hopper-medium-expert", "hopper-medium-expert-gpu", "walker2d-medium-expert")  # result folders, CPU- and GPU-scale (newest first)
+REAL_TASKS = ("hopper-medium-expert-gpu-582k-e50", "hopper-medium-expert-gpu-582k", "hopper-medium-expert", "hopper-medium-expert-gpu", "walker2d-medium-expert")  # result folders, CPU- and GPU-scale (newest first)
 
 
 def plan_tracking_section() -> list[dict]:
@@ -197,9 +197,12 @@ def demo_table(demo: dict) -> list[str]:
 def real_task_lines(name: str, sec: dict) -> list[str]:
     """A real task's imitation table (the unadapted planner under each sampler setting against the data's mean
     return) and, once its control stage ran, the paired return differences of PLE against the unadapted planner."""
-    lines = [f"### {name}", "", f"Dataset mean return {sec['dataset_return']:.0f}; the unadapted planner (mean ± s.e. over its episodes):", "",
-             "| sampler setting | pretraining updates | episodes | return | mean length | % of the data's return | paired Δ return to noise1.0-replan4 |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
+    if not sec["imitation"]:  # a folder of control reruns only (its imitation rows are in the checkpoint's own folder)
+        lines = [f"### {name}", "", f"Dataset mean return {sec['dataset_return']:.0f}; control reruns only (no imitation stage in this folder)."]
+    else:
+        lines = [f"### {name}", "", f"Dataset mean return {sec['dataset_return']:.0f}; the unadapted planner (mean ± s.e. over its episodes):", "",
+                 "| sampler setting | pretraining updates | episodes | return | mean length | % of the data's return | paired Δ return to noise1.0-replan4 |",
+                 "|---|---:|---:|---:|---:|---:|---:|"]
     for k, v in sec["imitation"].items():
         d = v.get("minus_noise1.0-replan4_return")
         delta = "—" if d is None or d["mean"] is None else f"{d['mean']:+.0f} ± {d['se']:.0f}"
@@ -248,6 +251,8 @@ def real_task_lines(name: str, sec: dict) -> list[str]:
         lines += ["", f"Where the inverted z_w lands (teacher seed 0, {zd.get('contrastive_file', 'v 1.0')}; Euclidean in z): " + "; ".join(
             f"{k} {zd[f'{k}_z_w_to_top_decile']:.2f} from the oracle's top-decile z, {zd[f'{k}_z_w_to_bottom_decile']:.2f} from the bottom's"
             for k in ("contrastive", "paper") if f"{k}_z_w_to_top_decile" in zd) + f" (top to bottom decile: {zd['top_to_bottom_decile']:.2f})."]
+        if zd.get("z_w_to_top_decile"):  # every control folder's inverted z_w
+            lines += ["", "Every control's z_w to the oracle's top-decile z: " + ", ".join(f"{k} {d:.2f}" for k, d in zd["z_w_to_top_decile"].items()) + "."]
     return lines
 
 
