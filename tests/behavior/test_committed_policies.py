@@ -31,7 +31,9 @@ def test_index_and_snapshots_load(directory):
     assert index["network"]["obs_size"] == env.observation_size and index["network"]["action_size"] == env.action_size
     assert set(index["labels"]) == {"expert", "medium", "final"}
     size = sum(f.stat().st_size for f in directory.iterdir())
-    assert size < 5e6, f"{directory}: {size / 1e6:.1f} MB committed"
+    # a medium run keeps one snapshot per ~10k env steps up to medium (medium-replay's policies, docs/DATASETS.md)
+    limit = 6e6 if directory.name.endswith("-medium") else 5e6
+    assert size < limit, f"{directory}: {size / 1e6:.1f} MB committed"
     for r in index["snapshots"]:
         snap = load_snapshot(directory, r["name"])
         assert snap.params[0].mean.shape == (env.observation_size,)

@@ -2,11 +2,14 @@
 terminations and truncations, ordered by their first row; each episode's steps are consecutive (its next observation
 is its next step's observation) and the file holds exactly the buffer's rows up to the medium snapshot."""
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 from brax import envs
 
-from ple_jax.behavior import SACConfig, buffer_transitions, sac, split_episodes, train_behavior
+from ple_jax.behavior import SACConfig, buffer_transitions, load_snapshot, prune_run, read_index, sac, split_episodes, train_behavior
 from ple_jax.behavior.train import training_wrapper
 from ple_jax.data.d4rl import load_d4rl
 from ple_jax.data.replay import medium_rows, save_replay
@@ -74,3 +77,25 @@ def test_brax_sized_buffer_drops_the_oldest_rows_and_is_refused():
     with pytest.raises(PleInputError, match="older ones were dropped"):
         buffer_transitions(*ends[False])
     assert len(buffer_transitions(*ends[True])["reward"]) == ends[True][0].total_env_steps
+
+
+def test_prune_run_keeps_the_snapshots_up_to_medium_and_its_label(tmp_path):
+    """prune_run: snapshots after 'medium' dropped (files and records), medium unchanged, final = medium,
+    expert = the best kept, the curve whole; a non-empty destination or a running run is refused."""
+    smoke = Path(__file__).resolve().parents[2] / "experiments" / "behavior_policies" / "hopper_cpu_smoke"
+    src = read_index(smoke)
+    index = prune_run(smoke, tmp_path / "p")
+    medium = next(r for r in src["snapshots"] if r["name"] == src["labels"]["medium"])
+    assert [r["name"] for r in index["snapshots"]] == [r["name"] for r in src["snapshots"] if r["env_steps"] <= medium["env_steps"]]
+    assert index["labels"]["medium"] == index["labels"]["final"] == medium["name"]
+    assert index["labels"]["expert"] == max(index["snapshots"], key=lambda r: r["eval_return"])["name"]
+    assert index["curve"] == src["curve"] and index["pruned"]["from_labels"] == src["labels"]
+    assert sorted(f.name for f in (tmp_path / "p").glob("*.msgpack")) == sorted(r["file"] for r in index["snapshots"])
+    assert load_snapshot(tmp_path / "p", "medium").record["name"] == medium["name"]
+    with pytest.raises(PleInputError, match="already holds"):
+        prune_run(smoke, tmp_path / "p")
+    running = tmp_path / "running"
+    running.mkdir()
+    (running / "index.json").write_text(json.dumps({**src, "status": "running"}))
+    with pytest.raises(PleInputError, match="still running"):
+        prune_run(running, tmp_path / "q")

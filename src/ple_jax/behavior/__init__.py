@@ -22,6 +22,7 @@ from ple_jax.behavior.snapshots import (
     load_snapshot,
     make_policy_fn,
     params_template,
+    prune_run,
     read_index,
 )
 from ple_jax.behavior.train import BehaviorRun, medium_target_of, train_behavior
@@ -42,6 +43,7 @@ __all__ = [
     "make_policy_fn",
     "medium_target_of",
     "params_template",
+    "prune_run",
     "read_index",
     "split_episodes",
     "train_behavior",

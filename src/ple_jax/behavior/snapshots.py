@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -215,6 +216,27 @@ def load_snapshot(directory: str | os.PathLike, which: str | int = "expert") -> 
     path = Path(directory) / record["file"]
     require(path.is_file(), f"{path}: listed in {INDEX} but missing")
     return Snapshot(_from_bytes(network, path.read_bytes(), str(path)), network, record)
+
+
+def prune_run(src: str | os.PathLike, dst: str | os.PathLike, upto: str = "medium") -> dict:
+    """Copy a finished run to `dst` with only its snapshots up to and including label `upto` (a medium run to
+    commit: medium-replay and medium read nothing later). The curve stays whole; the labels keep `upto`'s snapshot
+    as it was chosen on the whole run ('final' becomes it, 'expert' the best kept), and index['pruned'] records
+    what was dropped. Returns the new index."""
+    index, dst = read_index(src), Path(dst)
+    require(index.get("status") != "running", f"{src}: the run is still running; prune a finished or stopped run")
+    require(not (dst / INDEX).exists(), f"{dst}: already holds {INDEX}; choose an empty directory")
+    last = find_record(index, upto)
+    kept = [r for r in index["snapshots"] if r["env_steps"] <= last["env_steps"]]
+    best = max(kept, key=lambda r: r["eval_return"])
+    labels = {**index["labels"], "expert": best["name"], "final": last["name"], upto: last["name"]}
+    pruned = {**index, "snapshots": kept, "labels": labels,
+              "pruned": {"upto": upto, "from_labels": index["labels"], "dropped": [r["name"] for r in index["snapshots"] if r not in kept]}}
+    dst.mkdir(parents=True, exist_ok=True)
+    for r in kept:
+        shutil.copyfile(Path(src) / r["file"], dst / r["file"])
+    write_json_atomic(dst / INDEX, pruned)
+    return pruned
 
 
 def load_policy(directory: str | os.PathLike, which: str | int = "expert", deterministic: bool = False) -> Policy:
