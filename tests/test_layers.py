@@ -19,6 +19,11 @@ def test_import_contracts_are_kept():
 def unexplained_local_imports(root: Path) -> list[str]:
     """Function-local imports of ple_jax under `root` without a reason: every such import must sit in a block of
     import lines that carries a comment, on one of its lines or on the comment line right above the block."""
+    return sorted({where for where, explained in local_imports(root) if not explained})
+
+
+def local_imports(root: Path) -> list[tuple[str, bool]]:
+    """Every function-local import of ple_jax under `root`: ("path:line: text", whether a comment says why)."""
     import ast
 
     out = []
@@ -37,8 +42,8 @@ def unexplained_local_imports(root: Path) -> list[str]:
                     first -= 1
                 block = lines[first:node.lineno]
                 above = lines[first - 1].strip() if first > 0 else ""
-                if not (above.startswith("#") or any("#" in line for line in block if line.strip().startswith(("from ", "import ")))):
-                    out.append(f"{path.relative_to(root.parent)}:{node.lineno}: {lines[node.lineno - 1].strip()}")
+                explained = above.startswith("#") or any("#" in line for line in block if line.strip().startswith(("from ", "import ")))
+                out.append((f"{path.relative_to(root.parent)}:{node.lineno}: {lines[node.lineno - 1].strip()}", explained))
     return sorted(set(out))
 
 
@@ -47,6 +52,15 @@ def test_function_local_imports_of_ple_jax_say_why():
     says why it is local (an import cycle, MuJoCo/MJX or jax kept out of `--help`, a backend chosen first, ...)."""
     bad = unexplained_local_imports(ROOT / "src" / "ple_jax")
     assert not bad, "function-local imports without a '# local: why' comment:\n" + "\n".join(bad)
+
+
+def test_function_local_imports_of_ple_jax_only_keep_mujoco_out_of_the_task_records():
+    """The one place left: tasks/ builds a task's env (MuJoCo, MJX) only when asked, so pretraining and `ple-jax
+    pretrain` run where MuJoCo is not installed (a device image without it). Everywhere else, ple_jax imports sit at
+    the top of their module, where a reader and import-linter see them (the CLI's dispatcher imports only the named
+    command's module, so `ple-jax --help` still loads no library)."""
+    elsewhere = [where for where, _ in local_imports(ROOT / "src" / "ple_jax") if not where.startswith("ple_jax/tasks/")]
+    assert not elsewhere, "function-local imports of ple_jax outside tasks/:\n" + "\n".join(elsewhere)
 
 
 def test_the_local_import_check_flags_an_unexplained_one(tmp_path):

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from ple_jax.experiments.ablate import ablate
 from ple_jax.experiments.configs import AblateConfig
 
 
@@ -30,9 +31,6 @@ class Ablate(AblateConfig):
 
 
 def run_ablate(c: Ablate) -> dict:
-    # local: the experiment loads jax programs, MJX and every method; `ple-jax ablate --help` needs only the config
-    from ple_jax.experiments.ablate import ablate
-
     return ablate(c)
 
 

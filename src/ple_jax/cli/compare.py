@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from ple_jax.experiments.compare import compare
 from ple_jax.experiments.compare_config import CompareConfig
 
 
@@ -27,9 +28,6 @@ class Compare(CompareConfig):
 
 
 def run_compare(c: Compare) -> dict:
-    # local: the experiment loads jax programs, MJX and every method; `ple-jax compare --help` needs only the config
-    from ple_jax.experiments.compare import compare
-
     return compare(c)
 
 

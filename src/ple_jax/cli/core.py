@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 
+from ple_jax.data.sources import dataset_dims
 from ple_jax.experiments.configs import AdaptRunConfig, PretrainRunConfig, SampleRunConfig
+from ple_jax.experiments.stages import adapt_from_files, pretrain_from_files, sample_from_files
+from ple_jax.pretrain import run_meta, stored_dataset
 
 
 @dataclasses.dataclass(frozen=True)
@@ -19,10 +22,6 @@ class Pretrain(PretrainRunConfig):
     def derived_defaults(self) -> dict:
         """Defaults read from the inputs, under the command line and the config file (ple_jax.cli's second parse):
         the stored run's config and dataset when run_dir holds checkpoints, else the dataset's model sizes."""
-        # local: reading a dataset's sizes and a run's meta loads h5py, jax and orbax; only a parse that runs does it
-        from ple_jax.data.sources import dataset_dims
-        from ple_jax.pretrain import run_meta, stored_dataset
-
         meta = run_meta(self.run_dir)
         if meta is not None:
             out = {part: meta[part] for part in ("model", "diffusion", "pretrain") if isinstance(meta.get(part), dict)}
@@ -52,21 +51,14 @@ class Sample(SampleRunConfig):
 
 
 def run_pretrain(c: Pretrain) -> None:
-    # local: each stage loads jax programs; `ple-jax <stage> --help` needs only the configs
-    from ple_jax.experiments.stages import pretrain_from_files
-
     pretrain_from_files(c)
 
 
 def run_adapt(c: Adapt) -> None:
-    from ple_jax.experiments.stages import adapt_from_files  # local: see above
-
     adapt_from_files(c)
 
 
 def run_sample(c: Sample) -> None:
-    from ple_jax.experiments.stages import sample_from_files  # local: see above
-
     sample_from_files(c)
 
 

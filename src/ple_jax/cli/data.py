@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Annotated, Union
 
 import tyro
+from ple_jax.data.build import BuildConfig, build_dataset, dataset_info
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,9 +46,6 @@ class Info:
 
 
 def run_data(c: Build | Info) -> None:
-    # local: the builder loads MJX and the behaviour policies; `ple-jax data --help` needs only the configs
-    from ple_jax.data.build import BuildConfig, build_dataset, dataset_info
-
     if isinstance(c, Info):
         doc = dataset_info(c.path)
         print(json.dumps(doc, indent=1, sort_keys=True))

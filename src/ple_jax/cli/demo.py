@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from ple_jax.demo.run import DemoConfig
+from ple_jax.demo.run import DemoConfig, format_table, run_demo
 
 
 @dataclasses.dataclass(frozen=True)
@@ -15,9 +15,6 @@ class Demo:
 
 
 def run_demo_cmd(c: Demo) -> None:
-    # local: the demo loads jax programs and MJX; `ple-jax demo --help` needs only its config
-    from ple_jax.demo.run import format_table, run_demo
-
     results = run_demo(c.config)
     print()
     print(format_table(results))

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 
 from ple_jax.experiments.configs import DiagnoseRunConfig
+from ple_jax.experiments.diagnose import diagnose_run
 
 
 @dataclasses.dataclass(frozen=True)
@@ -21,9 +22,6 @@ class Diagnose(DiagnoseRunConfig):
 
 
 def run_diagnose(c: Diagnose) -> dict:
-    # local: the diagnosis loads jax programs and the planner; `ple-jax diagnose --help` needs only the config
-    from ple_jax.experiments.diagnose import diagnose_run
-
     return diagnose_run(c)
 
 

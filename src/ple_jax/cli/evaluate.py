@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 
 from ple_jax.experiments.configs import EvaluateConfig
+from ple_jax.experiments.evaluate import evaluate_checkpoint
 
 
 @dataclasses.dataclass(frozen=True)
@@ -19,9 +20,6 @@ class Evaluate(EvaluateConfig):
 
 
 def run_evaluate(c: Evaluate) -> dict:
-    # local: the rollout loads jax programs and MJX; `ple-jax evaluate --help` needs only the config
-    from ple_jax.experiments.evaluate import evaluate_checkpoint
-
     return evaluate_checkpoint(c)
 
 

@@ -12,9 +12,17 @@ from typing import Literal
 
 import numpy as np
 
+from ple_jax.checkpoint import write_json_atomic
 from ple_jax.config import AdaptConfig, SampleConfig
+from ple_jax.data.sources import load_dataset
 from ple_jax.errors import PleInputError, require
+from ple_jax.label.access import Access, is_loopback, new_token
+from ple_jax.label.backend import LabelBackend
 from ple_jax.label.config import AppConfig
+from ple_jax.label.people import panel, standardiser
+from ple_jax.label.server import LabelServer, add_participants, check_names, create_app
+from ple_jax.label.simulate import HttpClient, SimulationConfig, run_people
+from ple_jax.label.store import LabelStore
 from ple_jax.tasks import task_names
 
 Task = Literal[("auto", *task_names())]  # the registry's names, as tyro's choices
@@ -122,19 +130,10 @@ def _read_instructions(path: Path | None) -> str | None:
 
 
 def _experimenter_token() -> str:
-    # local: the app's modules (flask, the planner, MuJoCo) load when a command runs; `--help` needs only the configs
-    from ple_jax.label.access import new_token
-
     return os.environ.get(TOKEN_ENV) or new_token()
 
 
 def run_label(c: Label) -> None:
-    # local: the app's modules (flask, the planner, MuJoCo) load when a command runs; `--help` needs only the configs
-    from ple_jax.label.access import Access, is_loopback
-    from ple_jax.label.backend import LabelBackend
-    from ple_jax.label.server import LabelServer, add_participants, check_names, create_app
-    from ple_jax.label.store import LabelStore
-
     require(0 <= c.port < 65536, f"--port must be in [0, 65535], got {c.port}")
     check_names(c.participants)
     require(c.auth == "tokens" or is_loopback(c.host), f"--auth none lets anyone act as anyone: it serves loopback only, not --host {c.host}")
@@ -179,10 +178,6 @@ def run_label(c: Label) -> None:
 
 
 def run_label_export(c: LabelExport) -> None:
-    # local: the app's modules (flask, the planner, MuJoCo) load when a command runs; `--help` needs only the configs
-    from ple_jax.checkpoint import write_json_atomic
-    from ple_jax.label.store import LabelStore
-
     require(Path(c.db).is_file(), f"{c.db}: labels database not found")
     require(c.study or c.instructions is None, "--instructions goes with --study")
     if c.study:
@@ -197,16 +192,6 @@ def run_label_export(c: LabelExport) -> None:
 
 
 def run_label_simulate(c: LabelSimulate) -> None:
-    # local: the app's modules (flask, the planner, MuJoCo) load when a command runs; `--help` needs only the configs
-    from ple_jax.checkpoint import write_json_atomic
-    from ple_jax.data.sources import load_dataset
-    from ple_jax.label.access import Access, new_token
-    from ple_jax.label.backend import LabelBackend
-    from ple_jax.label.people import panel, standardiser
-    from ple_jax.label.server import LabelServer, create_app
-    from ple_jax.label.simulate import HttpClient, SimulationConfig, run_people
-    from ple_jax.label.store import LabelStore
-
     require(c.url is not None or (c.dataset is not None and c.checkpoint is not None),
             "pass --url of a running `ple-jax label`, or --dataset and --checkpoint to start one here")
     require(c.dataset is not None, "--dataset is needed (the people standardise their gait features over it)")

@@ -21,6 +21,8 @@ from __future__ import annotations
 import dataclasses
 
 from ple_jax.experiments.configs import LatentConfig, SteerPeopleConfig
+from ple_jax.experiments.latent import latent
+from ple_jax.experiments.steer import steer
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,9 +31,6 @@ class Latent(LatentConfig):
 
 
 def run_latent(c: Latent) -> dict:
-    # local: the analysis loads jax programs and the planner; `ple-jax latent --help` needs only the config
-    from ple_jax.experiments.latent import latent
-
     return latent(c)
 
 
@@ -44,9 +43,6 @@ class Steer(SteerPeopleConfig):
 
 
 def run_steer(c: Steer) -> dict:
-    # local: the analysis loads jax programs and the planner; `ple-jax steer --help` needs only the config
-    from ple_jax.experiments.steer import steer
-
     return steer(c)
 
 

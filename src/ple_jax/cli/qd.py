@@ -15,7 +15,9 @@ from typing import Annotated, ClassVar, Union
 
 import tyro
 
+from ple_jax.checkpoint import write_json_atomic
 from ple_jax.qd.config import QDConfig
+from ple_jax.qd.map_elites import export_dataset, load_repertoire, plot_coverage, prune_repertoire, train_qd
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,10 +58,6 @@ class Prune:
 
 
 def run_qd(c: Train | Export | Prune) -> None:
-    # local: MAP-Elites loads QDax, MJX and the policies; `ple-jax qd --help` needs only the configs
-    from ple_jax.checkpoint import write_json_atomic
-    from ple_jax.qd.map_elites import export_dataset, load_repertoire, plot_coverage, prune_repertoire, train_qd
-
     if isinstance(c, Prune):
         print(json.dumps(prune_repertoire(c.run, c.out, c.min_return)))
         return
