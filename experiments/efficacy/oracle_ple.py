@@ -10,6 +10,9 @@ Writes DIR/oracle.json with users
 and DIR/label-mean.json: `teacher`, z_w / z_l = mean f(τ_full) of the episodes of the scripted teacher's winners /
 losers (ple_jax.adapt.label_mean_ple; the labels `ple-jax compare --teacher-seed S --n-query N` draws). The oracle
 sees returns (it is an upper reference, never a method); the label-mean sees only the labels.
+With --prior-draws N, also DIR/prior.json: users prior-00 … with z_w = z_l = f(τ_full) of N dataset episodes drawn
+uniformly without replacement (--prior-seed): a planner that imitates its data samples z from the data's own
+embeddings instead of conditioning on ε(∅); it sees neither labels nor returns. Evaluate it at u 0 (z_l unused).
 """
 
 from __future__ import annotations
@@ -36,6 +39,8 @@ def main() -> None:
     ap.add_argument("--teacher-queries", type=int, default=100)
     ap.add_argument("--n-query", type=int, default=50)
     ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--prior-draws", type=int, default=0, help="also prior.json: this many dataset episodes' z (0: none)")
+    ap.add_argument("--prior-seed", type=int, default=0)
     a = ap.parse_args()
     pre = load_pretrained(a.checkpoint)
     h = pre.trainer.model_cfg.horizon
@@ -57,6 +62,12 @@ def main() -> None:
     lw, ll = label_mean_ple(anchors, to_winner_loser([labels]))
     write_ple(a.out / "label-mean.json", a.checkpoint, pre.step, f"scripted teacher seed {a.teacher_seed}, {a.n_query} pairs",
               {"kind": "label-mean"}, a.teacher_seed, ["teacher"], lw, ll, np.zeros(1), dataset=ident)
+    if a.prior_draws:
+        pick = np.random.default_rng(a.prior_seed).choice(e, size=min(a.prior_draws, e), replace=False)
+        write_ple(a.out / "prior.json", a.checkpoint, pre.step, "none (the dataset's embeddings)",
+                  {"kind": f"prior: f(τ_full) of {pick.size} episodes drawn uniformly, seed {a.prior_seed}", "episodes": pick.tolist()},
+                  a.prior_seed, [f"prior-{i:02d}" for i in range(pick.size)], anchors[pick], anchors[pick], np.zeros(pick.size), dataset=ident)
+        print(f"prior: {pick.size} episodes, their mean return {returns[pick].mean():.0f} (dataset {returns.mean():.0f})")
     for n, i in zip(names, range(len(names))):
         print(f"{n}: returns of z_w's episodes {returns[groups[n][0]].mean():.0f}, z_l's {returns[groups[n][1]].mean():.0f}")
     print(f"wrote {a.out / 'oracle.json'} and {a.out / 'label-mean.json'}")

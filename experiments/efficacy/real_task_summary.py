@@ -70,6 +70,29 @@ def control_section(res: Path, seeds: list[int], tag: str) -> dict:
             "mean_episode_length": mean_length}
 
 
+def prior_row(d: Path) -> dict | None:
+    """The prior planner of an oracle folder (oracle_ple.py --prior-draws: users prior-00 … each a dataset
+    episode's z, evaluated from the same starts as prior-unadapted.json, ε(∅)): the mean over draws × starts and, per
+    draw, its mean over the starts minus ε(∅)'s over the same starts (s.e. over the draws); None without prior-results.json."""
+    f, base = d / "prior-results.json", d / "prior-unadapted.json"
+    if not f.is_file():
+        return None
+    users = json.loads(f.read_text())["users"]
+    ret = np.stack([np.asarray(u["returns"], np.float64).ravel() for u in users.values()])  # [draws, E]
+    length = np.stack([np.asarray(u["lengths"], np.float64).ravel() for u in users.values()])
+    row = {"file": str(f.relative_to(ROOT)), "draws": int(ret.shape[0]), "episodes_per_draw": int(ret.shape[1]),
+           "return_mean": float(ret.mean()), "return_se_over_draws": float(ret.mean(1).std(ddof=1) / np.sqrt(ret.shape[0])),
+           "length_mean": float(length.mean()), "reward_per_step_mean": float((ret / np.maximum(length, 1.0)).mean()),
+           "normalized_mean": float(np.mean([u["normalized_mean"] for u in users.values()]))}
+    if base.is_file():
+        b = np.asarray(next(iter(json.loads(base.read_text())["users"].values()))["returns"], np.float64).ravel()
+        row["unadapted_file"] = str(base.relative_to(ROOT))
+        row["unadapted_return_mean"] = float(b.mean())
+        if b.size == ret.shape[1]:  # per draw: its mean over the starts minus ε(∅)'s over the same starts (s.e. over draws)
+            row["minus_unadapted_return"] = paired_difference(ret.mean(1).tolist(), [float(b.mean())] * ret.shape[0])
+    return row
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", required=True)
@@ -110,7 +133,12 @@ def main() -> None:
     # the oracle stage: z from the top / bottom episodes by return, and the teacher's label-mean, closed loop
     oracle = {}
     for d in sorted(res.glob("oracle-seed*")):
+        prior = prior_row(d)
+        if prior is not None:
+            oracle.setdefault(d.name, {})["prior"] = prior
         for f in sorted(d.glob("*-results.json")):
+            if f.stem == "prior-results":
+                continue
             doc = json.loads(f.read_text())
             for user, u in doc["users"].items():
                 rate = np.asarray(u["returns"], np.float64).ravel() / np.maximum(np.asarray(u["lengths"], np.float64).ravel(), 1.0)
