@@ -135,6 +135,9 @@ class AdaptConfig:
     space: Literal["box", "simplex"] = struct.field(pytree_node=False, default="box")
     lr: float = 1e-2
     beta: float = 100.0
+    restarts: int = struct.field(pytree_node=False, default=1)
+    """inversions per user that differ only by their minibatches (extension; the paper runs 1): compare's and ablate's
+    PLE method keeps the one whose (z_w, z_l) give the user's own labels the highest mean log σ(β M(u)) (ple_jax.adapt.select)"""
     # Scale (ple_jax.parallel): users per compiled call ≤ max_users_per_call and within
     # memory_budget_bytes per device (None: 85 % of the device's free memory; CPU: half the RAM);
     # compute_dtype 'bfloat16' runs the frozen U-Net in bf16 (z and Adam state stay float32).
@@ -150,6 +153,7 @@ class AdaptConfig:
         require(self.objective in ("paper", "contrastive"), f"adapt.objective must be paper|contrastive, got {self.objective!r}")
         require(self.space in ("box", "simplex"), f"adapt.space must be box|simplex, got {self.space!r}")
         require(float(self.beta) > 0, f"adapt.beta must be > 0, got {self.beta}")
+        require(self.restarts >= 1, f"adapt.restarts must be >= 1, got {self.restarts}")
         require(self.max_users_per_call is None or self.max_users_per_call > 0, f"adapt.max_users_per_call must be > 0, got {self.max_users_per_call}")
         require(self.memory_budget_bytes is None or self.memory_budget_bytes > 0, f"adapt.memory_budget_bytes must be > 0, got {self.memory_budget_bytes}")
         require(self.compute_dtype in ("float32", "bfloat16"), f"adapt.compute_dtype must be float32|bfloat16, got {self.compute_dtype!r}")

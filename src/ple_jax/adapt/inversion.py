@@ -502,6 +502,8 @@ def adapt_users(
     (`dataset_anchors`; required there, refused in the box space). Host loop, not jittable.
     """
     cfg = adapter.cfg
+    require(cfg.restarts == 1, f"adapt.restarts {cfg.restarts}: restarts are chosen by compare's and ablate's PLE method "
+            "(baselines PLEMethod.adapt); adapt_users (ple-jax adapt, sweeps, cross-validation) runs one inversion per row")
     check_pairs(pairs)
     u = int(np.shape(user_ids)[0])
     hyper = default_hyper(cfg, u) if hyper is None else hyper

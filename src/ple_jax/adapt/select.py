@@ -64,6 +64,24 @@ def pair_margins(adapter: Adapter, params: Params, diffused: Array, pairs: Winne
     return np.asarray(dw), np.asarray(dl)
 
 
+def label_loglik(d_w: np.ndarray, d_l: np.ndarray, valid: np.ndarray, u: float, beta: float) -> np.ndarray:
+    """pair_margins' Δ(z_w), Δ(z_l) [R, N] and valid [R, N] -> each row's mean log σ(β M(u)) over its decided pairs [R]."""
+    m = (1.0 + u) * np.asarray(d_w) - u * np.asarray(d_l)
+    valid = np.asarray(valid, bool)
+    return np.where(valid, -np.logaddexp(0.0, -beta * m), 0.0).sum(-1) / np.maximum(valid.sum(-1), 1)
+
+
+def best_restarts(adapter: Adapter, params: Params, diffused: Array, pairs: WinnerLoser, z_w: Array, z_l: Array, restarts: int,
+                  key: PRNGKey, u: float, n_draws: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """Rows j·U + i (restart j of user i; pairs [R·U, N], z [R·U, d_e]) -> (the row of each user's restart whose z give
+    its labels the highest likelihood [U], every row's likelihood [R, U]). The likelihood is label_loglik at the
+    config's β and the sampler's u, with n_draws shared (k, ε) draws per pair (the same for every restart)."""
+    d_w, d_l = pair_margins(adapter, params, diffused, pairs, z_w, z_l, key, n_draws)
+    ll = label_loglik(d_w, d_l, pairs.valid, u, float(adapter.cfg.beta)).reshape(restarts, -1)  # [R, U]
+    u_n = ll.shape[1]
+    return ll.argmax(0) * u_n + np.arange(u_n), ll
+
+
 def fold_of_pairs(valid: np.ndarray, user_ids: np.ndarray, n_folds: int, seed: int = 0) -> np.ndarray:
     """valid [U, N] -> fold [U, N] int (−1 where not decided): each user's decided pairs dealt round-robin over
     n_folds in an order shuffled by (seed, user id) only, so a user's folds do not depend on who else is in the file."""

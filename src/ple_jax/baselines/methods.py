@@ -24,7 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from ple_jax.adapt.inversion import AdaptData, anchors_for, check_anchors, make_adapt
+from ple_jax.adapt.inversion import AdaptData, RowHyper, anchors_for, check_anchors, default_hyper, make_adapt
+from ple_jax.adapt.select import best_restarts
 from ple_jax.baselines import iql as iql_lib
 from ple_jax.baselines import lora as lora_lib
 from ple_jax.baselines import preference_transformer as pt_lib
@@ -137,6 +138,9 @@ class _DiffusionMethod(abc.ABC):
 # ---------------------------------------------------------------- PLE (ours) and the unadapted planner
 
 
+RESTART_SCORE_STREAM = 0x5E57  # fold_in of the adaptation key for the restarts' scoring draws (no other stream uses it)
+
+
 @dataclasses.dataclass(frozen=True)
 class PLEMethod(_DiffusionMethod):
     """Preference inversion (ple_jax.adapt) of (z_w, z_l) per user, θ frozen; PLE guidance with sample.u, v."""
@@ -150,17 +154,34 @@ class PLEMethod(_DiffusionMethod):
     def n_updates(self) -> int:
         return self.adapt_cfg.n_steps
 
-    def program(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> Program:
+    def program(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None,
+                hyper: RowHyper | None = None) -> Program:
         adapter = make_adapt(self.adapt_cfg, pre.trainer.planner, pre.trainer.schedule)
         ids = _ids(pairs, user_ids)
         anchors = check_anchors(self.adapt_cfg, anchors_for(self.adapt_cfg, pre.trainer.planner, pre.params, data.prepared.context), adapter.d_e)
-        adata = AdaptData(diffused=data.prepared.diffused, pairs=pairs, user_ids=ids, anchors=anchors)
-        return Program(adapter.adapt_chunk, adapter.init(key, ids, None, anchors), (pre.params, adata, key), self.adapt_cfg.n_steps,
+        adata = AdaptData(diffused=data.prepared.diffused, pairs=pairs, user_ids=ids, hyper=hyper, anchors=anchors)
+        return Program(adapter.adapt_chunk, adapter.init(key, ids, hyper, anchors), (pre.params, adata, key), self.adapt_cfg.n_steps,
                        self.adapt_cfg.chunk_size, False, "adapt[ple]")
 
     def adapt(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> PLEState:
-        state, metrics = self.program(pre, data, pairs, key, user_ids).run(int(pairs.valid.shape[0]), self.progress)
-        return PLEState(state.z_w, state.z_l, metrics)
+        """adapt_cfg.restarts R > 1: every user adapted R times as rows (restart j keyed by seed j; j = 0 is the plain
+        run), each user's restart with the highest likelihood of its own labels kept (ple_jax.adapt.best_restarts;
+        metrics gain adapt/restart [U] and adapt/restart_loglik [U, R]). The cost counted is all R restarts'."""
+        r, u_n = self.adapt_cfg.restarts, int(pairs.valid.shape[0])
+        if r == 1:
+            state, metrics = self.program(pre, data, pairs, key, user_ids).run(u_n, self.progress)
+            return PLEState(state.z_w, state.z_l, metrics)
+        tile = lambda a: jnp.tile(jnp.asarray(a), (r,) + (1,) * (jnp.ndim(a) - 1))
+        rows = jax.tree_util.tree_map(tile, pairs)
+        hyper = default_hyper(self.adapt_cfg, r * u_n).replace(seed=np.repeat(np.arange(r, dtype=np.int32), u_n))
+        program = self.program(pre, data, rows, key, tile(_ids(pairs, user_ids)), hyper)
+        state, metrics = program.run(r * u_n, self.progress)
+        adapter = make_adapt(self.adapt_cfg, pre.trainer.planner, pre.trainer.schedule)
+        best, ll = best_restarts(adapter, pre.params, data.prepared.diffused, rows, state.z_w, state.z_l, r,
+                                 jax.random.fold_in(key, RESTART_SCORE_STREAM), self.sample.u)
+        kept = {k: np.asarray(v)[best] for k, v in metrics.items()}
+        kept["adapt/restart"], kept["adapt/restart_loglik"] = best // u_n, ll.T
+        return PLEState(state.z_w[best], state.z_l[best], kept)
 
     def eps_builder(self, pre):
         planner, u, v = pre.trainer.planner, self.sample.u, self.sample.v
