@@ -16,7 +16,8 @@
 # and the teacher's label-mean, each closed loop with the control's sampler (oracle_ple.py; SEEDS default "0").
 # Stage guidance: those PLE files at GUIDE_U / GUIDE_V (default 0, 0) from EVAL_SEED's starts (FILES_SEED: whose
 # files), beside the unadapted planner, in $RES/guidance-u<U>-v<V>-seed<S>[-files<F>][-e<EPISODES>].
-# V set: the control's folders get a -v<V> suffix (a guidance variant beside v 1.0); DDIM: imitation's DDIM steps;
+# V set: the control's folders get a -v<V> suffix (a guidance variant beside v 1.0); RESTARTS=R: the extension keeps the
+# most likely of R inversion restarts per user (AdaptConfig.restarts; folders -r<R>, run with PAPER=0); DDIM: imitation's DDIM steps;
 # SAMPLER=ddpm: imitation with DDPM's ancestral sampler over all K steps (file suffix -ddpm) instead of DDIM; ITAG: a
 # further suffix of the imitation files (e.g. ITAG=-step45000 for the same settings after more pretraining).
 # VARIANT=joint: pretrain and evaluate Diffuser's joint variant (states and actions diffused, no inverse dynamics) in
@@ -45,7 +46,7 @@ if [ "$SCALE" = cpu ]; then SIZE=${SIZE:-100000}; EPISODES=${EPISODES:-10}; REPL
 else SIZE=${SIZE:-200000}; EPISODES=${EPISODES:-50}; REPLANS=${REPLANS:-1 4}; fi
 NOISE=${NOISE:-1.0}
 REPLAN=${REPLAN:-4}
-EXT="--adapt.objective contrastive --adapt.space simplex --adapt.lr 0.1"
+EXT="--adapt.objective contrastive --adapt.space simplex --adapt.lr 0.1${RESTARTS:+ --adapt.restarts $RESTARTS}"
 COMMON="--checkpoint $RUN/pretrain --dataset $DATA --task $TASK --teacher-queries 100 --n-query 50 --n-adapt ${N_ADAPT:-1000}
         --adapt.batch-size 32 --sample.v ${V:-1.0} --sample.n-steps 10 --sample.noise-scale $NOISE --episodes $EPISODES --seeds 1
         --replan-every $REPLAN --no-progress"
@@ -80,8 +81,8 @@ stage_select() {  # β and u of the extension on held-out labels of each seed's 
 chosen() {  # chosen KEY SEED: the select stage's best value (or the BETA / U override)
   ${PY:-python} -c "import json,sys; print(json.load(open('$RES/select-seed$2.json'))['best']['$1'])"
 }
-stage_control() {  # V set: folders control-<k>-seed<S>-v<V> (a guidance-strength variant beside the default v 1.0)
-  tag=${V:+-v$V}
+stage_control() {  # V set: folders control-<k>-seed<S>-v<V> (a guidance-strength variant beside the default v 1.0); RESTARTS: -r<R>
+  tag=${V:+-v$V}${RESTARTS:+-r$RESTARTS}
   for s in ${SEEDS:-0 1 2}; do
     beta=${BETA:-$(chosen beta "$s")}; u=${U:-$(chosen u "$s")}
     $PLE compare $COMMON --methods ple diffuser $EXT --adapt.beta "$beta" --sample.u "$u" --teacher-seed "$s" --seed "$s" \
