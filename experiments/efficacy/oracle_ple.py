@@ -65,7 +65,8 @@ def main() -> None:
     if a.prior_draws:
         pick = np.random.default_rng(a.prior_seed).choice(e, size=min(a.prior_draws, e), replace=False)
         write_ple(a.out / "prior.json", a.checkpoint, pre.step, "none (the dataset's embeddings)",
-                  {"kind": f"prior: f(τ_full) of {pick.size} episodes drawn uniformly, seed {a.prior_seed}", "episodes": pick.tolist()},
+                  {"kind": f"prior: f(τ_full) of {pick.size} episodes drawn uniformly, seed {a.prior_seed}", "episodes": pick.tolist(),
+                   "episode_returns": returns[pick].tolist(), "dataset_return_median": float(np.median(returns))},
                   a.prior_seed, [f"prior-{i:02d}" for i in range(pick.size)], anchors[pick], anchors[pick], np.zeros(pick.size), dataset=ident)
         print(f"prior: {pick.size} episodes, their mean return {returns[pick].mean():.0f} (dataset {returns.mean():.0f})")
     for n, i in zip(names, range(len(names))):

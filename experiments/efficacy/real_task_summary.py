@@ -84,6 +84,13 @@ def prior_row(d: Path) -> dict | None:
            "return_mean": float(ret.mean()), "return_se_over_draws": float(ret.mean(1).std(ddof=1) / np.sqrt(ret.shape[0])),
            "length_mean": float(length.mean()), "reward_per_step_mean": float((ret / np.maximum(length, 1.0)).mean()),
            "normalized_mean": float(np.mean([u["normalized_mean"] for u in users.values()]))}
+    meta = json.loads((d / "prior.json").read_text())["adapt"] if (d / "prior.json").is_file() else {}
+    if "episode_returns" in meta:  # does the planner follow the drawn episode? its return under that z against the episode's own
+        own, mine = np.asarray(meta["episode_returns"], np.float64), ret.mean(1)
+        hi = own > meta["dataset_return_median"]
+        row["correlation_with_drawn_episode_return"] = float(np.corrcoef(own, mine)[0, 1])
+        row["by_drawn_episode"] = {k: {"draws": int(m.sum()), "drawn_episode_return_mean": float(own[m].mean()), "planner_return_mean": float(mine[m].mean())}
+                                   for k, m in (("above_data_median", hi), ("below_data_median", ~hi)) if m.any()}
     if base.is_file():
         b = np.asarray(next(iter(json.loads(base.read_text())["users"].values()))["returns"], np.float64).ravel()
         row["unadapted_file"] = str(base.relative_to(ROOT))

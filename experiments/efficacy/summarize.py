@@ -237,7 +237,18 @@ def real_task_lines(name: str, sec: dict) -> list[str]:
         lines += [f"| {k} | {v['normalized_mean']:.1f} | {v['return_mean']:.0f} ± {v['return_se']:.0f} | {v['length_mean']:.0f} | "
                   + ("—" if v.get("reward_per_step_mean") is None else f"{v['reward_per_step_mean']:.2f}") + " | "
                   + ("—" if v.get("minus_unadapted_return") is None else f"{v['minus_unadapted_return']['mean']:+.0f} ± {v['minus_unadapted_return']['se']:.0f}")
-                  + " |" for k, v in rows.items()]
+                  + " |" for k, v in rows.items() if k != "prior"]
+        pr = rows.get("prior")
+        if pr is not None:  # oracle_ple.py --prior-draws: the data's own z, one dataset episode's per draw (no labels, no returns)
+            d = pr.get("minus_unadapted_return")
+            lines += ["", f"Prior planner (z = a dataset episode's f(τ_full), {pr['draws']} draws × {pr['episodes_per_draw']} starts, u 0, v 0; "
+                      f"`{pr['file']}`): return {pr['return_mean']:.0f} ± {pr['return_se_over_draws']:.0f} (s.e. over draws), "
+                      f"{pr['return_mean'] / sec['dataset_return']:.0%} of the data's mean return, mean length {pr['length_mean']:.0f}"
+                      + ("" if d is None else f"; minus ε(∅) from the same starts ({pr['unadapted_return_mean']:.0f}) {d['mean']:+.0f} ± {d['se']:.0f}") + "."]
+            if "by_drawn_episode" in pr:
+                lines += [f"Its return follows the drawn episode's (correlation {pr['correlation_with_drawn_episode_return']:.2f}): " + "; ".join(
+                    f"{k.replace('_', ' ')}: {g['draws']} draws, episodes {g['drawn_episode_return_mean']:.0f}, planner {g['planner_return_mean']:.0f}"
+                    for k, g in pr["by_drawn_episode"].items()) + "."]
     for run, rows in (sec.get("guidance") or {}).items():
         lines += ["", f"The same z without classifier-free extrapolation ({run}: `experiments/efficacy/real_task.sh guidance`; every row from the "
                   "same start states as the unadapted one; paired differences mean ± s.e.):", "",
