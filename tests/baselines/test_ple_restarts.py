@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from ple_jax.adapt import adapt_users, label_loglik, make_adapt, pair_margins
+from ple_jax.adapt import adapt_users, best_restarts, label_loglik, make_adapt, pair_margins
 from ple_jax.adapt.inversion import default_hyper
 from ple_jax.baselines import METHODS
 from ple_jax.config import AdaptConfig
@@ -22,21 +22,23 @@ def test_restarts_keep_each_users_most_likely_restart_and_restart_0_is_the_plain
     three = METHODS["ple"](adapt_cfg=dataclasses.replace(cfg, restarts=3), progress=False)
     st = three.adapt(pre, data, pairs, key)
     u_n = pairs.valid.shape[0]
-    chosen = np.asarray(st.metrics["adapt/restart"])
-    ll = np.asarray(st.metrics["adapt/restart_loglik"])  # [U, R]
-    assert ll.shape == (u_n, 3) and chosen.shape == (u_n,)
-    np.testing.assert_array_equal(chosen, ll.argmax(1))
+    chosen = np.asarray(st.metrics["adapt/restart"])[:, 0].astype(int)
+    assert all(np.shape(v)[0] == u_n and np.ndim(v) == 2 for v in st.metrics.values())  # [U, T] like any run's metrics
     # restart 0 of the tiled rows reproduces the plain run's z (seed 0 is the call's key)
     tile = lambda a: np.tile(np.asarray(a), (3,) + (1,) * (np.ndim(a) - 1))
     hyper = default_hyper(three.adapt_cfg, 3 * u_n).replace(seed=np.repeat(np.arange(3, dtype=np.int32), u_n))
     rows, _ = three.program(pre, data, jax.tree_util.tree_map(tile, pairs), key, tile(np.arange(u_n, dtype=np.int32)), hyper).run(3 * u_n, False)
     np.testing.assert_allclose(np.asarray(rows.z_w[:u_n]), np.asarray(plain.z_w), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(np.asarray(st.z_w), np.asarray(rows.z_w)[chosen * u_n + np.arange(u_n)], rtol=1e-5, atol=1e-6)
-    assert np.any(np.ptp(ll, axis=1) > 0), "three restarts gave the labels exactly the same likelihood"
-    # the kept z score as recorded: rescoring them alone with the same draws gives each user's maximum
     adapter = make_adapt(three.adapt_cfg, pre.trainer.planner, pre.trainer.schedule)
+    tiled = jax.tree_util.tree_map(tile, pairs)
+    best, ll = best_restarts(adapter, pre.params, data.prepared.diffused, tiled, rows.z_w, rows.z_l, 3, jax.random.fold_in(key, 0x5E57), three.sample.u)
+    np.testing.assert_array_equal(best, chosen * u_n + np.arange(u_n))  # each user's most likely restart
+    np.testing.assert_allclose(np.asarray(st.metrics["adapt/restart_loglik"])[:, 0], ll.max(0), rtol=1e-5, atol=1e-6)
+    assert np.any(np.ptp(ll, axis=0) > 0), "three restarts gave the labels exactly the same likelihood"
+    # the kept z score as recorded: rescoring them alone with the same draws gives each user's maximum
     d_w, d_l = pair_margins(adapter, pre.params, data.prepared.diffused, pairs, st.z_w, st.z_l, jax.random.fold_in(key, 0x5E57), 16)
-    np.testing.assert_allclose(label_loglik(d_w, d_l, pairs.valid, three.sample.u, cfg.beta), ll.max(1), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(label_loglik(d_w, d_l, pairs.valid, three.sample.u, cfg.beta), ll.max(0), rtol=1e-4, atol=1e-5)
 
 
 def test_label_loglik_counts_decided_pairs_only():

@@ -166,7 +166,8 @@ class PLEMethod(_DiffusionMethod):
     def adapt(self, pre, data: BaselineData, pairs: WinnerLoser, key: PRNGKey, user_ids: Array | None = None) -> PLEState:
         """adapt_cfg.restarts R > 1: every user adapted R times as rows (restart j keyed by seed j; j = 0 is the plain
         run), each user's restart with the highest likelihood of its own labels kept (ple_jax.adapt.best_restarts;
-        metrics gain adapt/restart [U] and adapt/restart_loglik [U, R]). The cost counted is all R restarts'."""
+        metrics gain adapt/restart, adapt/restart_loglik and adapt/restart_loglik_gap, each [U, 1]). The cost counted
+        is all R restarts'."""
         r, u_n = self.adapt_cfg.restarts, int(pairs.valid.shape[0])
         if r == 1:
             state, metrics = self.program(pre, data, pairs, key, user_ids).run(u_n, self.progress)
@@ -179,8 +180,10 @@ class PLEMethod(_DiffusionMethod):
         adapter = make_adapt(self.adapt_cfg, pre.trainer.planner, pre.trainer.schedule)
         best, ll = best_restarts(adapter, pre.params, data.prepared.diffused, rows, state.z_w, state.z_l, r,
                                  jax.random.fold_in(key, RESTART_SCORE_STREAM), self.sample.u)
-        kept = {k: np.asarray(v)[best] for k, v in metrics.items()}
-        kept["adapt/restart"], kept["adapt/restart_loglik"] = best // u_n, ll.T
+        kept = {k: np.asarray(v)[best] for k, v in metrics.items()}  # every metric [U, T], as for one restart
+        kept["adapt/restart"] = (best // u_n)[:, None].astype(np.float64)  # [U, 1]: the kept restart
+        kept["adapt/restart_loglik"] = ll.max(0)[:, None]  # [U, 1]: its labels' likelihood
+        kept["adapt/restart_loglik_gap"] = (ll.max(0) - ll.min(0))[:, None]  # [U, 1]: over the worst restart's
         return PLEState(state.z_w[best], state.z_l[best], kept)
 
     def eps_builder(self, pre):
