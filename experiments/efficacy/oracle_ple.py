@@ -22,31 +22,22 @@ from pathlib import Path
 
 import numpy as np
 
-from ple_jax.adapt import dataset_anchors, label_mean_ple
+from ple_jax.adapt import label_mean_ple
 from ple_jax.adapt.io import write_ple
-from ple_jax.data.d4rl import load_d4rl
 from ple_jax.data.episodes import dataset_identity
 from ple_jax.data.labels import to_winner_loser
-from ple_jax.data.teacher import scripted_teacher
-from ple_jax.pretrain import load_pretrained, prepare_data
+from ple_jax.experiments.teacher import load_teacher_run, teacher_arguments
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint", required=True)
-    ap.add_argument("--dataset", required=True)
-    ap.add_argument("--teacher-seed", type=int, default=0)
-    ap.add_argument("--teacher-queries", type=int, default=100)
-    ap.add_argument("--n-query", type=int, default=50)
+    teacher_arguments(ap)
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--prior-draws", type=int, default=0, help="also prior.json: this many dataset episodes' z (0: none)")
     ap.add_argument("--prior-seed", type=int, default=0)
     a = ap.parse_args()
-    pre = load_pretrained(a.checkpoint)
-    h = pre.trainer.model_cfg.horizon
-    episodes = load_d4rl(a.dataset, horizon=h)[0].episodes
-    data = prepare_data(episodes, pre.trainer.model_cfg, pre.normalizer)
-    anchors = np.asarray(dataset_anchors(pre.trainer.planner, pre.params, data.context))  # [E, d_e]
+    run = load_teacher_run(a)
+    pre, episodes, anchors = run.pre, run.episodes, np.asarray(run.anchors)  # anchors [E, d_e]
     returns = np.asarray((episodes.rewards * episodes.mask).sum(-1))  # [E]
     order = np.argsort(returns)
     e = len(order)
@@ -58,7 +49,7 @@ def main() -> None:
     ident = {"path": str(a.dataset), **dataset_identity(episodes)}
     write_ple(a.out / "oracle.json", a.checkpoint, pre.step, "returns (oracle)", {"kind": "oracle: mean f(τ_full) by return"}, 0, names,
               z_w, z_l, np.zeros(len(names)), dataset=ident)
-    labels = scripted_teacher(a.teacher_seed, episodes, a.teacher_queries, h).take(a.n_query)
+    labels = run.labels
     lw, ll = label_mean_ple(anchors, to_winner_loser([labels]))
     write_ple(a.out / "label-mean.json", a.checkpoint, pre.step, f"scripted teacher seed {a.teacher_seed}, {a.n_query} pairs",
               {"kind": "label-mean"}, a.teacher_seed, ["teacher"], lw, ll, np.zeros(1), dataset=ident)

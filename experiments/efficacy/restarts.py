@@ -24,22 +24,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from ple_jax import checkpoint as ckpt
-from ple_jax.adapt import adapt_users, dataset_anchors, make_adapt, pair_margins
+from ple_jax.adapt import adapt_users, make_adapt, pair_margins
 from ple_jax.adapt.inversion import default_hyper
-from ple_jax.data.d4rl import load_d4rl
 from ple_jax.data.labels import to_winner_loser, user_ids
-from ple_jax.data.teacher import scripted_teacher
 from ple_jax.demo.run import CONTRASTIVE_ADAPT
-from ple_jax.pretrain import load_pretrained, prepare_data
+from ple_jax.experiments.teacher import load_teacher_run, teacher_arguments
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint", required=True)
-    ap.add_argument("--dataset", required=True)
-    ap.add_argument("--teacher-seed", type=int, default=0)
-    ap.add_argument("--teacher-queries", type=int, default=100)
-    ap.add_argument("--n-query", type=int, default=50)
+    teacher_arguments(ap)
     ap.add_argument("--seed", type=int, default=0, help="the adaptation key (compare's --seed)")
     ap.add_argument("--select", required=True, help="select_hparams.py's file: its best β and u")
     ap.add_argument("--oracle", help="oracle_ple.py's oracle.json (the top-decile z)")
@@ -52,12 +46,8 @@ def main() -> None:
     a = ap.parse_args()
     best = json.loads(open(a.select).read())["best"]
     beta, u = float(best["beta"]), float(best["u"])
-    pre = load_pretrained(a.checkpoint)
-    h = pre.trainer.model_cfg.horizon
-    episodes = load_d4rl(a.dataset, horizon=h)[0].episodes
-    labels = scripted_teacher(a.teacher_seed, episodes, a.teacher_queries, h).take(a.n_query)
-    data = prepare_data(episodes, pre.trainer.model_cfg, pre.normalizer)
-    anchors = dataset_anchors(pre.trainer.planner, pre.params, data.context)
+    run = load_teacher_run(a)
+    pre, labels, data, anchors = run.pre, run.labels, run.prepared, run.anchors
     cfg = CONTRASTIVE_ADAPT.replace(n_steps=a.n_adapt, batch_size=a.batch_size, chunk_size=100, beta=beta)
     adapter = make_adapt(cfg, pre.trainer.planner, pre.trainer.schedule)
     one = to_winner_loser([labels])
