@@ -160,9 +160,12 @@ def positive_controls() -> dict:
         sec = file_section(k)
         task = k.split("-medium-expert")[0] + "-medium-expert"
         if sec["status"] == "run" and sec.get("seeds") and task not in out:
-            out[task] = {"folder": k, "reported_v": sec.get("reported_v", "1.0"), "seeds": sec["seeds"], "ple": sec["ple"],
+            v = sec.get("reported_v", "1.0")
+            first = json.loads((RESULTS / k / f"control-contrastive-seed{sec['seeds'][0]}{'' if v == '1.0' else f'-v{v}'}" / "compare.json").read_text())
+            out[task] = {"folder": k, "reported_v": v, "seeds": sec["seeds"], "ple": sec["ple"],
                          "ple_paper": sec["ple_paper"], "diffuser": sec["diffuser"], "ple_minus_diffuser": sec.get("ple_minus_diffuser"),
-                         "paired_return_difference": sec.get("paired_return_difference"), "command": sec.get("command")}
+                         "paired_return_difference": sec.get("paired_return_difference"), "episodes_per_seed": first["eval"]["episodes"],
+                         "device": f"{first['backend']} ({first['device']})", "command": sec.get("command")}
     return out
 
 
@@ -283,9 +286,9 @@ def markdown(summary: dict) -> str:
         lines += [f"## Demo: {demo['criterion_met_seeds']} of {len(demo['seeds'])} seeds meet the criterion", ""] + demo_table(demo) + [""]
     if summary["demo_paper_u"]["status"] == "run":
         lines += paper_u_lines(summary["demo_paper_u"]) + [""]
-    for k in REAL_TASKS:
-        if summary[k]["status"] == "run":
-            lines += real_task_lines(k, summary[k]) + [""]
+    for k, sec in summary["real_task_folders"].items():
+        if sec["status"] == "run":
+            lines += real_task_lines(k, sec) + [""]
     if summary["plan_tracking"]:
         lines += ["## Plan tracking (experiments/efficacy/plan_tracking.py, replanning every step)", ""] + plan_tracking_lines(summary["plan_tracking"]) + [""]
     for k, v in summary.items():
@@ -299,19 +302,23 @@ def main() -> None:
         "format": "ple_jax.efficacy.summary/1",
         "demo": demo_section(),
         "demo_paper_u": paper_u_section(),
-        **{k: file_section(k) for k in REAL_TASKS},
+        "real_task_folders": {k: file_section(k) for k in REAL_TASKS},  # every result folder, newest first
         "positive_controls": positive_controls(),
         "plan_tracking": plan_tracking_section(),
         "imitation": file_section("imitation"),
         "qd-walker-people": file_section("qd-walker-people"),
     }
+    # the schema: per task, the result of record (the newest folder whose control ran), else what ran
+    for task in sorted({k.split("-medium-expert")[0] + "-medium-expert" for k in REAL_TASKS}):
+        summary[task] = summary["positive_controls"].get(task) or {
+            "status": "control not run", "folders": [k for k in REAL_TASKS if k.startswith(task)]}
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     (RESULTS / "summary.md").write_text(markdown(summary))
     if summary["demo"]["status"] == "run":
         write_between(ROOT / "docs" / "RESULTS.md", "efficacy demo table",
                       demo_table(summary["demo"]) + ([""] + paper_u_lines(summary["demo_paper_u"]) if summary["demo_paper_u"]["status"] == "run" else []))
-    real = [ln for k in REAL_TASKS if summary[k]["status"] == "run" for ln in real_task_lines(k, summary[k]) + [""]]
+    real = [ln for k, sec in summary["real_task_folders"].items() if sec["status"] == "run" for ln in real_task_lines(k, sec) + [""]]
     if real and "<!-- BEGIN efficacy real tasks" in (ROOT / "docs" / "RESULTS.md").read_text():
         write_between(ROOT / "docs" / "RESULTS.md", "efficacy real tasks", real)
     if summary["plan_tracking"]:
