@@ -8,7 +8,8 @@
 Per task, in this order: random, medium, expert, medium-expert (copied from the medium and expert
 files just built: the same bytes as rolling them out again), medium-replay. A task without a policy
 directory (<policies-root>/<task>/index.json) gets its random dataset only; a medium run
-(<policies-root>/<task>-medium, see ple_jax.data.build) supplies the medium kinds when present. A file that already holds
+(<policies-root>/<task>-medium, see ple_jax.data.build) supplies the medium kinds when present, unless --policy-dirs
+overrides the task's policies without naming a TASK-medium run. A file that already holds
 the requested dataset (same builder, seed, config, library versions, size and policy files) is kept,
 so an interrupted run continues where it stopped; --overwrite rebuilds. Afterwards every
 <out>/<name>.hdf5 present is summarised into <out>/summary.json and the table between the markers of
@@ -86,7 +87,8 @@ def build_task(task: str, c: BuildAll, cfg: BuildConfig, log=print) -> list[str]
     """Build the datasets of one task (see the module docstring); returns the names built or kept."""
     overrides = _policy_dirs(c)
     policies = overrides.get(task, c.policies_root / task)
-    medium = default_medium_policies(task, c.policies_root)
+    # the root's medium run only beside the root's own policies (as build_dataset): TASK=DIR alone means DIR's snapshots
+    medium = None if task in overrides else default_medium_policies(task, c.policies_root)
     if f"{task}-medium" in overrides:
         medium = overrides[f"{task}-medium"] if (overrides[f"{task}-medium"] / "index.json").is_file() else None
     have_policies = (policies / "index.json").is_file()
