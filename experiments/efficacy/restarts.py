@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ple_jax import checkpoint as ckpt
-from ple_jax.adapt import adapt_users, make_adapt, pair_margins
+from ple_jax.adapt import adapt_users, label_loglik, make_adapt, pair_margins
 from ple_jax.adapt.inversion import default_hyper
 from ple_jax.data.labels import to_winner_loser, user_ids
 from ple_jax.demo.run import CONTRASTIVE_ADAPT
@@ -69,10 +69,9 @@ def main() -> None:
     n_rows = r + len(extra)
     scored = jax.tree_util.tree_map(lambda x: jnp.tile(jnp.asarray(x), (n_rows,) + (1,) * (jnp.ndim(x) - 1)), one)
     d_w, d_l = pair_margins(adapter, pre.params, data.diffused, scored, z_w, z_l, jax.random.PRNGKey(10_000 + a.seed), a.draws)
-    m = (1.0 + u) * d_w - u * d_l
     valid = np.asarray(scored.valid, bool)
-    loglik = np.where(valid, -np.logaddexp(0.0, -beta * m), 0.0).sum(1) / valid.sum(1)
-    acc = np.where(valid, m > 0, False).sum(1) / valid.sum(1)
+    loglik = label_loglik(d_w, d_l, valid, u, beta)  # what compare's restarts choose by
+    acc = np.where(valid, (1.0 + u) * d_w - u * d_l > 0, False).sum(1) / valid.sum(1)
     out = {"format": "ple_jax.efficacy.restarts/1", "beta": beta, "u": u, "n_adapt": a.n_adapt, "restarts": r,
            "label_loglik": loglik.tolist(), "label_accuracy": acc.tolist(), "final_loss": final,
            "rows": [f"restart {i}" for i in range(r)] + list(a.score), "z_w": z_w.tolist(), "z_l": z_l.tolist(),
