@@ -152,13 +152,17 @@ def paper_u_lines(sec: dict) -> list[str]:
     return lines
 
 
-def positive_controls() -> dict:
-    """Per task, the result of record: the newest folder of REAL_TASKS (listed newest first) whose control stage ran,
-    with its per-seed normalised scores at its reported guidance v."""
+def task_of(folder: str) -> str:
+    """A result folder's task: 'hopper-medium-expert-gpu-582k' -> 'hopper-medium-expert'."""
+    return folder.split("-medium-expert")[0] + "-medium-expert"
+
+
+def positive_controls(folders: dict[str, dict]) -> dict:
+    """Per task, the result of record: the newest of `folders` (REAL_TASKS' sections, newest first) whose control stage
+    ran, with its per-seed normalised scores at its reported guidance v; a task without one says so."""
     out = {}
-    for k in REAL_TASKS:
-        sec = file_section(k)
-        task = k.split("-medium-expert")[0] + "-medium-expert"
+    for k, sec in folders.items():
+        task = task_of(k)
         if sec["status"] == "run" and sec.get("seeds") and task not in out:
             v = sec.get("reported_v", "1.0")
             first = json.loads((RESULTS / k / f"control-contrastive-seed{sec['seeds'][0]}{'' if v == '1.0' else f'-v{v}'}" / "compare.json").read_text())
@@ -166,6 +170,8 @@ def positive_controls() -> dict:
                          "ple_paper": sec["ple_paper"], "diffuser": sec["diffuser"], "ple_minus_diffuser": sec.get("ple_minus_diffuser"),
                          "paired_return_difference": sec.get("paired_return_difference"), "episodes_per_seed": first["eval"]["episodes"],
                          "device": f"{first['backend']} ({first['device']})", "command": sec.get("command")}
+    for task in sorted({task_of(k) for k in folders} - set(out)):
+        out[task] = {"status": "control not run", "folders": [k for k in folders if task_of(k) == task]}
     return out
 
 
@@ -303,15 +309,11 @@ def main() -> None:
         "demo": demo_section(),
         "demo_paper_u": paper_u_section(),
         "real_task_folders": {k: file_section(k) for k in REAL_TASKS},  # every result folder, newest first
-        "positive_controls": positive_controls(),
         "plan_tracking": plan_tracking_section(),
         "imitation": file_section("imitation"),
         "qd-walker-people": file_section("qd-walker-people"),
     }
-    # the issue's schema: per task, the result of record (the newest folder whose control ran), else what ran
-    for task in sorted({k.split("-medium-expert")[0] + "-medium-expert" for k in REAL_TASKS}):
-        summary[task] = summary["positive_controls"].get(task) or {
-            "status": "control not run", "folders": [k for k in REAL_TASKS if k.startswith(task)]}
+    summary.update(positive_controls(summary["real_task_folders"]))  # the issue's schema: per task, the result of record
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     (RESULTS / "summary.md").write_text(markdown(summary))
