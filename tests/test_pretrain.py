@@ -1,4 +1,5 @@
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -107,6 +108,8 @@ def _write_legacy_copy(run: Path, out: Path) -> None:
     assert jax.tree_util.tree_structure(opt_state) == jax.tree_util.tree_structure(pre.trainer.optimizer.init(pre.state.params))
     payload = {"state": pre.state.replace(opt_state=opt_state), "normalizer": normalizer_payload(pre.normalizer)}
     meta = {k: v for k, v in pre.meta.items() if k not in ("format", "payload_sha256")}
+    # and its meta from before the mixed-precision and warm-up fields existed: they resume at their defaults
+    meta["pretrain"] = {k: v for k, v in meta["pretrain"].items() if k not in ("compute_dtype", "warmup_steps")}
     ckpt.save(ckpt.manager(out / "checkpoints"), pre.step, payload, meta)
     shutil.copy(run / "metrics.jsonl", out / "metrics.jsonl")
 
@@ -157,7 +160,8 @@ def test_divergence_stops_with_step_and_keeps_last_good_checkpoint(toy, tiny_mod
         fit(tr, toy, jax.random.PRNGKey(0), run_dir=tmp_path, progress=False)
 
 
-@pytest.mark.parametrize("bad", [dict(lr=-1.0), dict(checkpoint_every=15), dict(ema_decay=1.5)])
+@pytest.mark.parametrize("bad", [dict(lr=-1.0), dict(checkpoint_every=15), dict(ema_decay=1.5), dict(compute_dtype="float16"),
+                                 dict(warmup_steps=-1)])
 def test_bad_pretrain_config(bad):
     with pytest.raises(PleInputError, match="pretrain"):
         CFG.replace(**bad).validate()
@@ -176,3 +180,43 @@ def test_init_takes_the_learning_rate_as_an_argument(tiny_model_cfg, tiny_diffus
     same = lambda s: (s.params, s.ema_params, optax.tree_utils.tree_set(s.opt_state, learning_rate=0.0))
     for x, y in zip(jax.tree_util.tree_leaves(same(sa)), jax.tree_util.tree_leaves(same(sb))):
         np.testing.assert_array_equal(x, y)
+
+
+def test_bf16_pretraining_runs_the_unet_in_bf16_keeps_float32_masters_and_trains_like_float32(toy, tiny_model_cfg, tiny_diffusion_cfg):
+    """compute_dtype='bfloat16': the U-Net's matrix products run in bf16 (the loss's program holds bf16 convolutions or
+    dot products, the float32 one none), parameters, Adam moments and EMA stay float32, and 60 updates on the toy data
+    end within 10 % of the float32 run's held-out loss from the same key (the float32 run is CFG's cached program)."""
+    from ple_jax.data.normalization import fit_normalizer
+    from ple_jax.pretrain.train import prepare_data
+
+    feats = np.concatenate([np.asarray(toy.observations), np.asarray(toy.actions)], -1)
+    data = prepare_data(toy, tiny_model_cfg, fit_normalizer(feats, np.asarray(toy.mask), "cdf"))
+    key = jax.random.PRNGKey(0)
+    bf16_products, states = {}, {}
+    for name in ("float32", "bfloat16"):
+        tr = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, CFG.replace(n_steps=60, checkpoint_every=60, compute_dtype=name))
+        program = str(jax.make_jaxpr(tr.loss)(tr.init(key).params, data, key))
+        products = [l for l in program.splitlines() if re.search(r"= (conv_general_dilated|dot_general)\b", l)]
+        assert products
+        bf16_products[name] = sum(bool(re.search(r":bf16\[[^=]*= (conv_general_dilated|dot_general)", l)) for l in products)
+        states[name], _ = fit(tr, toy, key, progress=False)
+    assert bf16_products["float32"] == 0 and bf16_products["bfloat16"] > 0
+    for part in ("params", "ema_params", "opt_state"):
+        dtypes = {str(x.dtype) for x in jax.tree_util.tree_leaves(getattr(states["bfloat16"], part)) if np.issubdtype(x.dtype, np.floating)}
+        assert dtypes == {"float32"}, (part, dtypes)
+    score = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, CFG).loss  # both scored in float32 on the same draws
+    lf, lb = (float(score(states[n].ema_params, data, jax.random.PRNGKey(5))[0]) for n in ("float32", "bfloat16"))
+    assert abs(lb - lf) < 0.10 * lf, (lb, lf)
+
+
+def test_warmup_scales_the_first_updates_and_is_absent_at_zero(tiny_model_cfg, tiny_diffusion_cfg):
+    """warmup_steps W: Adam's step t is scaled by min(1, (t + 1) / W); W = 0 adds no state (old checkpoints load)."""
+    g = np.linspace(-1.0, 1.0, 7).astype(np.float32)
+    plain = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, CFG).optimizer
+    warm = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, CFG.replace(warmup_steps=4)).optimizer
+    sp, sw = plain.init(g), warm.init(g)
+    assert len(jax.tree_util.tree_leaves(sw)) > len(jax.tree_util.tree_leaves(sp))
+    for t in range(6):
+        up, sp = plain.update(g, sp)
+        uw, sw = warm.update(g, sw)
+        np.testing.assert_allclose(np.asarray(uw), min(1.0, (t + 1) / 4) * np.asarray(up), rtol=1e-5, atol=1e-12)

@@ -84,7 +84,13 @@ class DiffusionConfig:
 
 @struct.dataclass
 class PretrainConfig:
-    """Adam, batch, EMA (Decision Diffuser: 0.995 every 10 steps from step 2000), chunking, checkpoints."""
+    """Adam, batch, EMA (Decision Diffuser: 0.995 every 10 steps from step 2000), chunking, checkpoints.
+
+    compute_dtype 'bfloat16' (extension, for large batches on a GPU): the U-Net's forward and backward pass in bf16
+    with float32 master weights, Adam moments, EMA and loss (ple_jax.models.precision); the encoder f and inverse
+    dynamics stay float32. warmup_steps W > 0: the learning rate ramps linearly over the first W updates (what a
+    large-batch run with a scaled-up lr wants); 0 keeps the paper's constant rate and its optimiser state.
+    """
 
     n_steps: int = struct.field(pytree_node=False, default=2000)
     batch_size: int = struct.field(pytree_node=False, default=64)
@@ -96,6 +102,8 @@ class PretrainConfig:
     ema_decay: float = 0.995
     inv_weight: float = 1.0
     grad_clip: float = 1.0
+    compute_dtype: Literal["float32", "bfloat16"] = struct.field(pytree_node=False, default="float32")
+    warmup_steps: int = struct.field(pytree_node=False, default=0)
 
     def validate(self) -> "PretrainConfig":
         require(self.n_steps > 0 and self.batch_size > 0 and self.chunk_size > 0, "pretrain: n_steps, batch_size, chunk_size must be > 0")
@@ -107,6 +115,8 @@ class PretrainConfig:
         require(self.ema_start >= 0 and self.ema_every >= 1, f"pretrain: ema_start must be >= 0 and ema_every >= 1, got {self.ema_start}, {self.ema_every}")
         require(float(self.inv_weight) >= 0, f"pretrain.inv_weight must be >= 0, got {self.inv_weight}")
         require(float(self.grad_clip) > 0, f"pretrain.grad_clip must be > 0, got {self.grad_clip}")
+        require(self.compute_dtype in ("float32", "bfloat16"), f"pretrain.compute_dtype must be float32|bfloat16, got {self.compute_dtype!r}")
+        require(self.warmup_steps >= 0, f"pretrain.warmup_steps must be >= 0, got {self.warmup_steps}")
         return self
 
 

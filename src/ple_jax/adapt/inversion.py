@@ -32,12 +32,9 @@ program a plain run uses. A row's key is fold_in(seed_key(key, seed), user_id), 
 = key and seed_key(key, s) = fold_in(key, s): a row with seed s equals a plain run with key
 fold_in(key, s), its own lr and prior.
 
-Mixed precision (`AdaptConfig.compute_dtype='bfloat16'`): the frozen params and the U-Net's inputs
-are cast to bf16 and every Flax module's floating inputs are cast to bf16 on entry (a
-`flax.linen.intercept_methods` interceptor, because the U-Net's time embedding is float32 and would
-otherwise promote every activation back to float32); GroupNorm statistics stay float32 (Flax's
-`force_float32_reductions`); ε̂ is cast back to float32 before the error; z, its gradient and Adam's
-moments are float32 throughout.
+Mixed precision (`AdaptConfig.compute_dtype='bfloat16'`, `ple_jax.models.precision`): the frozen params and
+the U-Net's inputs and activations in bf16, GroupNorm statistics and ε̂'s error in float32; z, its gradient and
+Adam's moments are float32 throughout.
 """
 
 from __future__ import annotations
@@ -48,7 +45,6 @@ import math
 import time
 from typing import Any, Callable
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -63,6 +59,7 @@ from ple_jax.diffusion.losses import denoising_error
 from ple_jax.diffusion.schedule import Schedule
 from ple_jax.errors import require
 from ple_jax.models.planner import Planner
+from ple_jax.models.precision import cast_params, compute_dtype, make_eps_fn
 from ple_jax.parallel.memory import device_budget, plan_rows, row_chunks
 from ple_jax.parallel.sharding import mesh_axis, put, row_spec, to_host
 from ple_jax.progress import host_loop, progress_bar
@@ -171,34 +168,6 @@ def label_mean_ple(anchors: Array, pairs: WinnerLoser) -> tuple[np.ndarray, np.n
     z_w = np.einsum("un,und->ud", valid, a[np.asarray(pairs.episode_w)]) / n
     z_l = np.einsum("un,und->ud", valid, a[np.asarray(pairs.episode_l)]) / n
     return z_w.astype(np.float32), z_l.astype(np.float32)
-
-
-def compute_dtype(name: str):
-    return {"float32": jnp.float32, "bfloat16": jnp.bfloat16}[name]
-
-
-def cast_inputs(dtype) -> Callable:
-    """A flax.linen interceptor casting every floating array argument of a module call to dtype."""
-
-    def cast(a):
-        return a.astype(dtype) if isinstance(a, jax.Array) and jnp.issubdtype(a.dtype, jnp.floating) else a
-
-    def interceptor(next_fun, args, kwargs, context):
-        return next_fun(*(cast(a) for a in args), **{k: cast(v) for k, v in kwargs.items()})
-
-    return interceptor
-
-
-def make_eps_fn(planner: Planner, params: Params, ctx: Array, use: Array, dtype) -> Callable[[Array, Array], Array]:
-    """ε̂(x [B, H, D], k [B]) -> float32 [B, H, D], computing in `dtype` (params already cast)."""
-    if dtype == jnp.float32:
-        return lambda x, k: planner.eps(params, x, k, ctx, use)
-
-    def eps_fn(x, k):
-        with nn.intercept_methods(cast_inputs(dtype)):
-            return planner.eps(params, x.astype(dtype), k, ctx.astype(dtype), use).astype(jnp.float32)
-
-    return eps_fn
 
 
 @dataclasses.dataclass(frozen=True)
@@ -346,7 +315,7 @@ def make_adapt(cfg: AdaptConfig, planner: Planner, schedule: Schedule) -> Adapte
 
     def adapt_chunk(state: AdaptState, params: Params, data: AdaptData, key: PRNGKey) -> tuple[AdaptState, Metrics]:
         """cfg.chunk_size inversion steps; metrics: adapt/loss [U] averaged over the chunk."""
-        params = jax.tree_util.tree_map(lambda p: p.astype(dtype) if jnp.issubdtype(p.dtype, jnp.floating) else p, jax.lax.stop_gradient(params))
+        params = cast_params(jax.lax.stop_gradient(params), dtype)
         step_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(row_keys(key, data.user_ids, data.hyper))
         state, losses = jax.lax.scan(lambda st, _: step(st, params, data, step_keys), state, None, length=cfg.chunk_size)
         return state, {"adapt/loss": losses.mean(0)}

@@ -46,6 +46,7 @@ from ple_jax.diffusion.schedule import Schedule, cosine_schedule
 from ple_jax.errors import PleInputError, require
 from ple_jax.models.encoder import calibrate_encoder, lift_features
 from ple_jax.models.planner import Planner
+from ple_jax.models.precision import cast_params, compute_dtype, make_eps_fn
 from ple_jax.progress import host_loop, progress_bar
 from ple_jax.types import Array, Metrics, Params, PRNGKey
 
@@ -138,10 +139,15 @@ def make_pretrain(model_cfg: ModelConfig, diffusion_cfg: DiffusionConfig, cfg: P
     model_cfg, diffusion_cfg, cfg = model_cfg.validate(), diffusion_cfg.validate(), cfg.validate()
     planner = Planner(model_cfg)
     schedule = cosine_schedule(diffusion_cfg.n_steps)
+    # warm-up scales Adam's step by min(1, (t + 1) / W); only present when W > 0, so a run without it keeps the
+    # optimiser state (and checkpoints) it always had
+    warmup = [optax.scale_by_schedule(lambda t: jnp.minimum(1.0, (t + 1.0) / cfg.warmup_steps))] if cfg.warmup_steps else []
     optimizer = optax.chain(
         optax.clip_by_global_norm(cfg.grad_clip),
         optax.inject_hyperparams(optax.adam)(learning_rate=cfg.lr),
+        *warmup,
     )
+    dtype = compute_dtype(cfg.compute_dtype)
     h, s = model_cfg.horizon, model_cfg.obs_dim
 
     # Adam (and the clip) run on the gradient raveled into one vector [P]: the same arithmetic as per leaf (to
@@ -170,7 +176,8 @@ def make_pretrain(model_cfg: ModelConfig, diffusion_cfg: DiffusionConfig, cfg: P
         z = planner.encode_pooled(params, pooled)
         use = has_context & ~jax.random.bernoulli(k_drop, diffusion_cfg.p_drop, (cfg.batch_size,))
         k, noise = draw_noise(k_noise, schedule, x0.shape)
-        err = denoising_error(lambda x, kk: planner.eps(params, x, kk, z, use), schedule, x0, k, noise, s)
+        eps_params = params if dtype == jnp.float32 else cast_params(params, dtype)  # bf16 copy; grads reach float32
+        err = denoising_error(make_eps_fn(planner, eps_params, z, use, dtype), schedule, x0, k, noise, s)
         diffusion_loss = err.mean()
         metrics = {"pretrain/diffusion_loss": diffusion_loss, "pretrain/z_mean": z.mean()}
         total = diffusion_loss
@@ -324,7 +331,7 @@ def fit(
             for part, cls in (("model", ModelConfig), ("diffusion", DiffusionConfig)):
                 # a field added since the checkpoint was written takes its default (from_dict), as load_pretrained does
                 ckpt.check_same(to_dict(from_dict(cls, meta[part])), wanted[part], f"{mngr.directory}/{step} [{part}]")
-            ckpt.check_same(meta["pretrain"], wanted["pretrain"], f"{mngr.directory}/{step} [pretrain]", ignore=("n_steps",))
+            ckpt.check_same(to_dict(from_dict(PretrainConfig, meta["pretrain"])), wanted["pretrain"], f"{mngr.directory}/{step} [pretrain]", ignore=("n_steps",))
             ckpt.check_same(meta["dataset"], wanted["dataset"], f"{mngr.directory}/{step} [dataset]")
             require(meta["normalizer"]["kind"] == normalizer_kind, f"{mngr.directory}/{step}: normalizer {meta['normalizer']['kind']!r} vs requested {normalizer_kind!r}")
             state, n = restore_state(trainer, mngr, step, meta)
