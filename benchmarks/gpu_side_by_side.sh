@@ -7,6 +7,7 @@
 #   experiments/on_device.sh benchmarks/gpu_side_by_side.sh $OUT                 # about 8 minutes on one H100
 #   STAGES="adapt torch" experiments/on_device.sh benchmarks/gpu_side_by_side.sh $OUT
 #   STAGES=lowering LOWERING_ARGS="--pretrain-batch none" ...                  # sampling rows only
+#   STAGES=scale SCALE_ARGS="--dataset runs/gpu/hopper-me/hopper-medium-expert.hdf5" ...   # pretraining at scale, ~9 min
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:?usage: benchmarks/gpu_side_by_side.sh OUT_DIR}
@@ -21,10 +22,11 @@ for stage in $STAGES; do
     torch) $PY benchmarks/torch_adapt_loop.py --out "$OUT/torch" --users 2 --steps 60 ;;
     lowering) $PY benchmarks/conv_lowering.py --out "$OUT/lowering" ${LOWERING_ARGS:-} ;;
     adapt32) $PY benchmarks/adapt_gpu.py --out "$OUT/adapt-b32" --batch 32 --variants fold-bf16-cudnn --users 1024 --vmap-users 1024 --sections table --budget-s 60 ;;
+    scale) $PY benchmarks/pretrain_scale.py --out "$OUT/scale" ${SCALE_ARGS:-} ;;  # large-batch / bf16 pretraining and its held-out loss
     rollout) for conv in xla einsum; do
                PLE_JAX_CONV=$conv $PY benchmarks/rollout_gpu.py --out "$OUT/rollout-$conv" --ref-styles plan --ref-budget-s 10
              done ;;
-    *) echo "unknown stage $stage (of adapt torch lowering adapt32 rollout)"; exit 2 ;;
+    *) echo "unknown stage $stage (of adapt torch lowering adapt32 scale rollout)"; exit 2 ;;
   esac
 done
 echo "=== $(date -u +%T) done"

@@ -5,7 +5,8 @@ date, command and source file. Nothing is typed by hand; a target with no measur
     python benchmarks/speed_summary.py            # writes benchmarks/results/speed.json and prints it
 
 Sources (newest kept when several files measure the same thing):
-  pretraining   benchmarks/results/*/log.txt lines "[lowering] pretrain <model> batch <B>: einsum <x>, xla <y> steps/s"
+  pretraining   benchmarks/results/*/pretrain_scale.json (benchmarks/pretrain_scale.py: throughput and held-out quality)
+                and benchmarks/results/*/log.txt lines "[lowering] pretrain <model> batch <B>: einsum <x>, xla <y> steps/s"
                 of benchmarks/gpu_side_by_side.sh (the same folder's gpu.txt names the card, its adapt_gpu.json the date)
   inversion     adapt_gpu.json rows at U = 1024 (benchmarks/adapt_gpu.py): seconds at the paper's N_adapt 5000
   evaluation    rollout_gpu.json / rollout_*.json (benchmarks/rollout_gpu.py): the vectorised Hopper rollout
@@ -52,12 +53,33 @@ def pretraining() -> dict | None:
             row = {"value": int(batch) * steps, "batch": int(batch), "steps_per_s": steps, "lowering": lowering, "source": rel(log)}
             if best is None or row["value"] > best["value"]:
                 best = row
+    scaled = scale_rows()
+    if scaled and (best is None or scaled["value"] > best["value"]):
+        return scaled
     if best is None:
         return None
     folder = ROOT / Path(best["source"]).parent
     card = (folder / "gpu.txt").read_text().split(":")[1].split("(")[0].strip() if (folder / "gpu.txt").is_file() else None
     dated = next((json.loads(f.read_text())["machine"]["date_utc"] for f in sorted(folder.rglob("*.json"))), None)
     return {**best, "device": card, "date": dated, "command": SIDE_BY_SIDE, "unit": "segments/s"}
+
+
+def scale_rows() -> dict | None:
+    """The best segments/s of any GPU pretrain_scale.json (benchmarks/pretrain_scale.py, compare-cell model), with
+    whether its (batch, dtype) kept the held-out loss within 2 % of batch 32 float32 at equal segments (None: not
+    measured in that file)."""
+    best = None
+    for f, d in gpu_docs("pretrain_scale.json"):
+        if d["model"]["name"] != "cell":
+            continue
+        quality = {(r["batch"], r["dtype"]): r.get("within_2_percent") for r in (d.get("quality") or {}).values()}
+        for r in (d.get("throughput") or {}).values():
+            row = {"value": r["segments_per_s"], "batch": r["batch"], "steps_per_s": r["steps_per_s"], "dtype": r["dtype"],
+                   "quality_within_2_percent": quality.get((r["batch"], r["dtype"])), "device": d.get("device_kind"),
+                   "date": d["machine"]["date_utc"], "command": d["command"], "source": rel(f), "unit": "segments/s"}
+            if best is None or row["value"] > best["value"]:
+                best = row
+    return best
 
 
 def inversion() -> dict | None:
@@ -115,6 +137,8 @@ def main() -> dict:
         goal = TARGETS[k]
         higher = k.endswith("_per_s")
         met = None if e is None else (e["value"] >= goal if higher else e["value"] <= goal)
+        if met and e.get("quality_within_2_percent") is False:
+            met = False  # fast, but the held-out loss did not hold
         out["targets"][k] = {"target": goal, "direction": ">=" if higher else "<=", "met": met, **(e or {"status": "not measured"})}
     (RESULTS / "speed.json").write_text(json.dumps(out, indent=1) + "\n")
     return out

@@ -60,3 +60,24 @@ def test_a_target_without_a_file_says_not_measured(tmp_path):
     mod.RESULTS.mkdir(parents=True)
     out = mod.main()["targets"]
     assert all(v["status"] == "not measured" and v["met"] is None for v in out.values())
+
+
+def test_pretraining_from_pretrain_scale_needs_its_quality_to_count_as_met(tmp_path):
+    """A pretrain_scale.json row faster than any log line is the figure; above the target it is met only if the same
+    (batch, dtype) kept the held-out loss within 2 % (a fast row whose quality failed is not met)."""
+    mod = load(tmp_path)
+    c = mod.RESULTS / "c"
+    c.mkdir(parents=True)
+
+    def write(within):
+        (c / "pretrain_scale.json").write_text(json.dumps({
+            "machine": machine("2026-01-05"), "device_kind": "NVIDIA H100 80GB HBM3", "command": "scale c", "model": {"name": "cell"},
+            "throughput": {"b32-float32": {"batch": 32, "dtype": "float32", "steps_per_s": 400.0, "segments_per_s": 12_800.0},
+                           "b1024-bfloat16": {"batch": 1024, "dtype": "bfloat16", "steps_per_s": 250.0, "segments_per_s": 256_000.0}},
+            "quality": {"reference": {"batch": 32, "dtype": "float32"},
+                        "b1024-bfloat16": {"batch": 1024, "dtype": "bfloat16", "within_2_percent": within}}}))
+        return mod.main()["targets"]["pretrain_segments_per_s"]
+
+    ok = write(True)
+    assert (ok["value"], ok["batch"], ok["dtype"], ok["source"], ok["met"]) == (256_000.0, 1024, "bfloat16", "benchmarks/results/c/pretrain_scale.json", True)
+    assert write(False)["met"] is False
