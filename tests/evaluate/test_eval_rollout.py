@@ -139,3 +139,24 @@ def test_chunking_and_batch_composition_do_not_change_results(toy_env):
     part = run_evaluation(toy_env, agent, gains[order], EvalConfig(episodes=2, seeds=(3,), progress=False), user_ids=order)
     np.testing.assert_allclose(part.returns, full.returns[order, :, :2], rtol=1e-5)
     assert np.abs(np.diff(full.returns[:, 0], axis=0)).min() > 1e-3  # users really differ
+
+
+def test_unset_chunking_takes_as_many_rows_as_the_memory_budget_holds(toy_env):
+    """chunk_episodes 0: all rows in one call when they fit; under a budget that holds fewer, XLA's memory analysis
+    picks fewer rows per call (padded last call), and the returns equal the all-at-once run's."""
+
+    def act(gain, obs, key):
+        return jnp.clip(gain * (toy_env.goal - obs[:, :2]) - obs[:, 2:] + 0.3 * jax.random.normal(key, (obs.shape[0], 2)), -1, 1)
+
+    agent = policy_agent(act, stateful=True)
+    gains = jnp.array([0.5, 2.0, 4.0])
+    cfg = EvalConfig(episodes=24, seeds=(1,), progress=False)
+    whole = run_evaluation(toy_env, agent, gains, cfg)
+    assert whole.chunk_episodes == 24 and whole.memory.n_calls == 1
+    need = whole.memory.bytes_per_call
+    if need is None:
+        pytest.skip("this backend gives no memory analysis")
+    tight = run_evaluation(toy_env, agent, gains, cfg.replace(memory_budget_bytes=int(0.6 * need)))
+    assert 1 <= tight.chunk_episodes < 24 and tight.memory.n_calls >= 2
+    assert tight.memory.bytes_per_call <= 0.6 * need
+    np.testing.assert_allclose(tight.returns, whole.returns, rtol=1e-5)

@@ -31,14 +31,17 @@ from ple_jax.evaluate.criteria import Criteria
 from ple_jax.evaluate.results import results_doc, user_summary
 from ple_jax.evaluate.rollout import Trajectories, action_bounds, make_evaluate
 from ple_jax.evaluate.tasks import episode_length
+from ple_jax.parallel.memory import ChunkPlan, device_budget, plan_rows
 from ple_jax.progress import progress_bar
 
 
 @struct.dataclass
 class EvalConfig:
     """episodes per seed and user · seeds · n_steps (0: the env's time limit, 1000 for locomotion) ·
-    chunk_episodes: rows (seed × episode) per compiled call, 0 = all at once · keep_episodes: full
-    trajectories kept for the first k rows of each user (for viewing) · progress bar on/off."""
+    chunk_episodes: rows (seed × episode) per compiled call, 0 = as many as fit the device's memory (all at
+    once when they fit: XLA's memory analysis of the compiled call, ple_jax.parallel.memory.plan_rows) ·
+    memory_budget_bytes: that budget (0: 85 % of the device's free memory; half the RAM on a CPU) ·
+    keep_episodes: full trajectories kept for the first k rows of each user (for viewing) · progress bar on/off."""
 
     episodes: int = struct.field(pytree_node=False, default=10)
     seeds: tuple[int, ...] = struct.field(pytree_node=False, default=(0,))
@@ -46,13 +49,14 @@ class EvalConfig:
     chunk_episodes: int = struct.field(pytree_node=False, default=0)
     keep_episodes: int = struct.field(pytree_node=False, default=0)
     progress: bool = struct.field(pytree_node=False, default=True)
+    memory_budget_bytes: int = struct.field(pytree_node=False, default=0)
 
     def validate(self) -> "EvalConfig":
         require(self.episodes >= 1, f"eval.episodes must be >= 1, got {self.episodes}")
         require(len(self.seeds) >= 1, "eval.seeds: need at least one seed")
         require(len(set(self.seeds)) == len(self.seeds), f"eval.seeds must be distinct, got {self.seeds}")
-        require(self.n_steps >= 0 and self.chunk_episodes >= 0 and self.keep_episodes >= 0,
-                "eval: n_steps, chunk_episodes, keep_episodes must be >= 0")
+        require(self.n_steps >= 0 and self.chunk_episodes >= 0 and self.keep_episodes >= 0 and self.memory_budget_bytes >= 0,
+                "eval: n_steps, chunk_episodes, keep_episodes, memory_budget_bytes must be >= 0")
         return self
 
     @property
@@ -60,13 +64,15 @@ class EvalConfig:
         return self.episodes * len(self.seeds)
 
     def chunk(self) -> int:
+        """Rows per call asked for (all rows when chunk_episodes is 0; run_evaluation may take fewer to fit)."""
         return min(self.chunk_episodes or self.rows, self.rows)
 
 
 class EvalRun(NamedTuple):
     """Host arrays: returns [U, S, E], lengths, nan_actions [U, S, E] int; criteria {name: [U, S, E]};
     trajectories: numpy Trajectories of the first keep_episodes rows ([U, k, T, ...]) or None;
-    n_steps; wall_s (all chunks, compile included); compile_s; env_steps computed (U · rows · T)."""
+    n_steps; wall_s (all chunks, compile included); compile_s; env_steps computed (U · rows · T);
+    chunk_episodes: rows per compiled call used; memory: the memory plan that chose it (None: chunk_episodes was set)."""
 
     returns: np.ndarray
     lengths: np.ndarray
@@ -77,6 +83,8 @@ class EvalRun(NamedTuple):
     wall_s: float
     compile_s: float
     env_steps: int
+    chunk_episodes: int = 0
+    memory: ChunkPlan | None = None
 
 
 def evaluation_keys(seeds, episodes: int, user_ids) -> tuple[jax.Array, jax.Array]:
@@ -136,8 +144,7 @@ def run_evaluation(
     user_ids = np.arange(n_users) if user_ids is None else np.asarray(user_ids)
     require(user_ids.shape == (n_users,), f"run_evaluation: user_ids must be [{n_users}], got {user_ids.shape}")
     n_steps = cfg.n_steps or episode_length(env)
-    rows, chunk = cfg.rows, cfg.chunk()
-    keep = min(cfg.keep_episodes, chunk)
+    rows = cfg.rows
     keys, reset_keys = evaluation_keys(cfg.seeds, cfg.episodes, user_ids)
     evaluate = make_evaluate(env, n_steps)
 
@@ -146,18 +153,26 @@ def run_evaluation(
         out = {"returns": tr.returns, "lengths": tr.lengths, "nan_actions": tr.nan_actions}
         if criteria is not None:
             out["criteria"] = criteria(tr)
+        keep = min(cfg.keep_episodes, jnp.shape(reset_keys)[0])
         if keep:
             out["trajectories"] = jax.tree_util.tree_map(lambda x: x[:, :keep], tr)
         return out
 
     t0 = time.perf_counter()
+    keys, reset_keys = np.asarray(keys), np.asarray(reset_keys)  # host-side slicing: no per-shape compiles
+    static = (env, n_steps, criteria, cfg.keep_episodes)
+    compile_at = lambda c: _compiled(chunk_fn, static, (agent, states, keys[:, :c], reset_keys[:c]))  # noqa: E731
+    plan = None
+    if cfg.chunk_episodes:
+        chunk = cfg.chunk()
+        compiled = compile_at(chunk)
+    else:  # as many rows per call as the device's memory holds (one compile when all of them fit)
+        plan, compiled = plan_rows(compile_at, rows, cfg.memory_budget_bytes or device_budget(), probe_rows=4096)
+        chunk = plan.rows_per_call
     n_chunks = -(-rows // chunk)
     pad = n_chunks * chunk - rows
-    keys, reset_keys = np.asarray(keys), np.asarray(reset_keys)  # host-side slicing: no per-shape compiles
     keys = np.concatenate([keys, np.repeat(keys[:, -1:], pad, 1)], 1)
     reset_keys = np.concatenate([reset_keys, np.repeat(reset_keys[-1:], pad, 0)], 0)
-    args = (agent, states, keys[:, :chunk], reset_keys[:chunk])
-    compiled = _compiled(chunk_fn, (env, n_steps, criteria, keep), args)
     compile_s = time.perf_counter() - t0
     outs = []
     bar = progress_bar(rows * n_users, f"evaluate {agent.name}", "episode", enabled=cfg.progress)
@@ -191,6 +206,8 @@ def run_evaluation(
         wall_s=wall_s,
         compile_s=compile_s,
         env_steps=int(n_users * n_chunks * chunk * n_steps),
+        chunk_episodes=chunk,
+        memory=plan,
     )
 
 
@@ -212,7 +229,7 @@ def results_from_run(
         name: user_summary(run.returns[i], run.lengths[i], run.nan_actions[i], reference, {k: v[i] for k, v in run.criteria.items()})
         for i, name in enumerate(names)
     }
-    full = {"eval": {"episodes": cfg.episodes, "seeds": list(cfg.seeds), "n_steps": run.n_steps, "chunk_episodes": cfg.chunk()},
+    full = {"eval": {"episodes": cfg.episodes, "seeds": list(cfg.seeds), "n_steps": run.n_steps, "chunk_episodes": run.chunk_episodes or cfg.chunk()},
             **(config or {})}
     return results_doc(task, method, users, cfg.seeds, cfg.episodes, run.n_steps, reference, full, n_query, run.wall_s, run.compile_s)
 
