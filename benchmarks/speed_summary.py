@@ -103,8 +103,13 @@ def evaluation() -> tuple[dict | None, dict | None]:
     c = d["config"]
     base = {"episodes": c["episodes"], "steps": c["steps"], "replan_every": c["replan_every"], "ddim_steps": c["sampling_steps"],
             "device": d["machine"].get("device_kind"), "date": d["machine"]["date_utc"], "command": d["command"], "source": rel(f)}
+    # the latency floor of the 100-episode case: every episode step that replans runs its DDIM steps one after another
+    # (one stacked guided U-Net call each), so run_s / sequential calls bounds the time of one call from above
+    calls = c["steps"] // c["replan_every"] * c["sampling_steps"]
+    floor = {"sequential_unet_calls": calls, "ms_per_sequential_call": 1e3 * d["vectorised"]["run_s"] / calls,
+             "ms_per_call_for_target": 1e3 * TARGETS["eval_100x1000_s"] / calls}
     return ({"value": rate, "unit": "env steps/s", **base},
-            {"value": d["vectorised"]["run_s"], "unit": "s", "compile_s": d["vectorised"]["compile"]["total_s"], **base})
+            {"value": d["vectorised"]["run_s"], "unit": "s", "compile_s": d["vectorised"]["compile"]["total_s"], "latency_floor": floor, **base})
 
 
 def table_estimate(pre: dict | None, inv: dict | None, ev: dict | None) -> dict | None:

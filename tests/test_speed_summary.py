@@ -46,6 +46,8 @@ def test_speed_json_is_read_off_the_benchmark_files(tmp_path):
     assert out["pretrain_paper_budget_s"]["value"] == 32_000_000 / 38_400.0
     assert (out["inversion_1024_users_s"]["value"], out["inversion_1024_users_s"]["source"]) == (200.0, "benchmarks/results/b/adapt_b32.json")
     assert out["eval_env_steps_per_s"]["value"] == 2000.0 and out["eval_100x1000_s"]["value"] == 50.0
+    assert out["eval_100x1000_s"]["latency_floor"] == {"sequential_unet_calls": 20_000, "ms_per_sequential_call": 2.5,
+                                                       "ms_per_call_for_target": 1.5}
     est = out["table_estimate_gpu_min"]["per_dataset"]
     assert est["pretrain_min"] == 32_000_000 / 38_400.0 / 60
     assert est["inversion_min"] == 4 * 5 * 200.0 / 1024 / 60
