@@ -194,12 +194,13 @@ def test_contrastive_box_loss_is_the_pairwise_logistic_of_denoising_errors(setup
         return denoising_error(lambda xx, kk: planner.eps(params, xx, kk, ctx, jnp.full((b,), use)), sched, x, k, n, 4)
 
     zero = jnp.zeros_like(z_w)
+    m = jax.jit(m, static_argnums=2)  # compiled: op-by-op U-Net calls cost seconds each on CI's CPU
     d = lambda x, z: m(x, z, True) - m(x, zero, False)
     by_hand = (-jax.nn.log_sigmoid(70.0 * (d(x_l, z_w) - d(x_w, z_w))) - jax.nn.log_sigmoid(70.0 * (d(x_w, z_l) - d(x_l, z_l)))).mean()
-    np.testing.assert_allclose(ad.user_loss(params, z_w, z_l, batch, 70.0), by_hand, rtol=1e-5)
+    np.testing.assert_allclose(jax.jit(ad.user_loss)(params, z_w, z_l, batch, 70.0), by_hand, rtol=1e-5)
     # the paper's objective on the same batch is the mean of the two segments' own errors
     paper = make_adapt(CFG, planner, sched)
-    np.testing.assert_allclose(paper.user_loss(params, z_w, z_l, batch), (m(x_w, z_w, True) + denoising_error(
+    np.testing.assert_allclose(jax.jit(paper.user_loss)(params, z_w, z_l, batch), (m(x_w, z_w, True) + denoising_error(
         lambda xx, kk: planner.eps(params, xx, kk, jnp.broadcast_to(z_l, (4, 4)), jnp.ones((4,), bool)), sched, x_l, batch[4], batch[5], 4)).mean(),
         rtol=1e-5)
 
