@@ -4,6 +4,7 @@ import shutil
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -220,3 +221,36 @@ def test_warmup_scales_the_first_updates_and_is_absent_at_zero(tiny_model_cfg, t
         up, sp = plain.update(g, sp)
         uw, sw = warm.update(g, sw)
         np.testing.assert_allclose(np.asarray(uw), min(1.0, (t + 1) / 4) * np.asarray(up), rtol=1e-5, atol=1e-12)
+
+
+def test_rows_are_the_single_runs_with_their_keys_and_rates_and_resume_and_save_as_runs(toy, tiny_model_cfg, tiny_diffusion_cfg, tmp_path):
+    """fit_rows trains R seeds × learning rates as one program: row r equals fit() with keys[r] and lrs[r] (to float
+    rounding: batched products); a row diverging (lr 1e38) is listed and leaves the others alone; a run stopped after
+    2 chunks resumes to the uninterrupted rows' bytes; save_row writes a run dir load_pretrained reads."""
+    import optax
+
+    from ple_jax.pretrain import fit_rows, load_pretrained, row_state, save_row
+
+    keys = np.stack([np.asarray(jax.random.PRNGKey(s)) for s in (0, 1, 2)])
+    lrs = np.array([2e-4, 1e-3, 1e38], np.float32)
+    tr = make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, CFG.replace(checkpoint_every=20))  # CFG's step program, fewer writes
+    rows, _ = fit_rows(tr, toy, keys, lrs, run_dir=tmp_path / "rows", progress=False)
+    for r in (0, 1):
+        solo, _ = fit(make_pretrain(tiny_model_cfg, tiny_diffusion_cfg, CFG.replace(lr=float(lrs[r]))), toy, jnp.asarray(keys[r]), progress=False)
+        for a, b in zip(leaves(solo.params), leaves(row_state(rows, r).params)):
+            np.testing.assert_allclose(b, a, rtol=2e-3, atol=2e-5)
+    log = [json.loads(l) for l in (tmp_path / "rows" / "metrics.jsonl").read_text().splitlines()]
+    assert [l["step"] for l in log] == [10, 20, 30, 40] and log[-1]["diverged_rows"] == [2]
+    assert all(np.isfinite(l["pretrain/loss"][:2]).all() for l in log)
+    # stopped after 2 chunks (a checkpoint at 20), then the same call again: the uninterrupted run's bytes
+    fit_rows(tr, toy, keys, lrs, run_dir=tmp_path / "cut", progress=False, stop_after_chunks=2)
+    resumed, _ = fit_rows(tr, toy, keys, lrs, run_dir=tmp_path / "cut", progress=False)
+    for a, b in zip(leaves(rows), leaves(resumed)):
+        np.testing.assert_array_equal(a[:2], b[:2])
+    with pytest.raises(PleInputError, match="another config"):
+        fit_rows(tr, toy, keys[:2], lrs[:2], run_dir=tmp_path / "cut", progress=False)
+    _, normalizer = fit_rows(tr, toy, keys, lrs, run_dir=tmp_path / "rows", progress=False)  # finished: nothing to do
+    pre = load_pretrained(save_row(tr, rows, 1, normalizer, tmp_path / "row1", toy))
+    assert pre.step == 40 and float(optax.tree_utils.tree_get(pre.state.opt_state, "learning_rate")) == pytest.approx(1e-3)
+    for a, b in zip(leaves(pre.params), leaves(row_state(rows, 1).ema_params)):
+        np.testing.assert_array_equal(a, b)

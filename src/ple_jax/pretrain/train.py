@@ -122,6 +122,9 @@ class Pretrainer:
     init: Callable[[PRNGKey], TrainState]
     loss: Callable[[Params, PretrainData, PRNGKey], tuple[Array, Metrics]]
     train_chunk: Callable[[TrainState, PretrainData, PRNGKey], tuple[TrainState, Metrics]]
+    # runs as rows of one program (seeds, learning rates): states with a leading [R] axis, keys [R], lrs [R]
+    init_rows: Callable[[Array, Array], TrainState]
+    train_chunk_rows: Callable[[TrainState, PretrainData, Array], tuple[TrainState, Metrics]]
 
     def meta(self, dataset: dict, normalizer: Normalizer | None = None) -> dict:
         meta = {
@@ -217,9 +220,12 @@ def make_pretrain(model_cfg: ModelConfig, diffusion_cfg: DiffusionConfig, cfg: P
         state, metrics = jax.lax.scan(lambda st, _: train_step(st, data, key), state, None, length=cfg.chunk_size)
         return state, jax.tree_util.tree_map(jnp.mean, metrics)
 
-    # jitted once here so every fit() with this trainer reuses the compiled programs
+    # jitted once here so every fit() with this trainer reuses the compiled programs; the row versions map the same
+    # functions over a leading axis of states and keys (the data shared), so R seeds or learning rates train as one
+    # program (ple_jax.pretrain.rows)
     return Pretrainer(
-        model_cfg, diffusion_cfg, cfg, planner, schedule, optimizer, init, loss, jax.jit(train_chunk, donate_argnums=(0,))
+        model_cfg, diffusion_cfg, cfg, planner, schedule, optimizer, init, loss, jax.jit(train_chunk, donate_argnums=(0,)),
+        jax.jit(jax.vmap(init_with_lr)), jax.jit(jax.vmap(train_chunk, in_axes=(0, None, 0)), donate_argnums=(0,)),
     )
 
 
@@ -270,7 +276,7 @@ def nonfinite_leaves(tree: Any) -> list[str]:
     return bad
 
 
-def _truncate_metrics(path: Path, step: int) -> None:
+def truncate_metrics(path: Path, step: int) -> None:
     """Drop metrics.jsonl lines past `step` (written after the checkpoint a resumed run restarts from), so
     the resumed run's log equals an uninterrupted run's. Atomic: temp file + rename."""
     if not path.exists():
@@ -360,7 +366,7 @@ def fit(
         # lines and events an earlier attempt logged past `start` (after its last checkpoint) are dropped: from the
         # file for metrics.jsonl, by TensorBoard's purge for the events (each attempt writes its own event file,
         # named so that TensorBoard reads the attempts in order)
-        _truncate_metrics(run_dir / "metrics.jsonl", start)
+        truncate_metrics(run_dir / "metrics.jsonl", start)
         log = open(run_dir / "metrics.jsonl", "a")
         board = SummaryWriter(str(run_dir), purge_step=start + 1, filename_suffix=f".step{start:010d}.pid{os.getpid()}")
 
