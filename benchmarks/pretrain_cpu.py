@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 import ple_jax.pretrain.train as train_mod
-from benchmarks.common import MODELS, block, compile_timed, summarize, synthetic_episodes, write_result
+from benchmarks.common import MODELS, block, compile_timed, interleaved, summarize, synthetic_episodes, write_result
 from benchmarks.naive_unet import NaivePlanner
 from ple_jax.config import DiffusionConfig, ModelConfig, PretrainConfig
 from ple_jax.data.normalization import fit_normalizer
@@ -51,11 +51,14 @@ def parse(argv):
     p.add_argument("--repeats", type=int, default=None, help="timed chunks (default 5; 1 with --quick)")
     p.add_argument("--naive", action="store_true", help="also time the nn.Conv U-Net (naive reference)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--rows", type=int, default=None, help="also time R seeds as rows of one program (fit_rows) against "
+                   "R sequential chunks, first model only (default 4; 2 with --quick; 0: skip)")
     a = p.parse_args(argv)
     a.models = [m.strip() for m in (a.models or ("tiny" if a.quick else "demo,diffuser")).split(",")]
     a.batch = a.batch or (8 if a.quick else 64)
     a.chunk = a.chunk or (2 if a.quick else 20)
     a.repeats = a.repeats or (1 if a.quick else 5)
+    a.rows = (2 if a.quick else 4) if a.rows is None else a.rows
     for m in a.models:
         if m not in MODELS:
             p.error(f"unknown model {m!r}")
@@ -108,6 +111,36 @@ def bench_model(name: str, a) -> dict:
     return {"config": {**MODELS[name], "variant": model_cfg.variant}, **out}
 
 
+def bench_rows(name: str, a) -> dict:
+    """R seeds as rows of one vmapped train_chunk (Pretrainer.train_chunk_rows) against R calls of train_chunk, timed
+    round-robin: rows/s of training each way and their ratio (what a seed sweep as a vmap buys on this machine)."""
+    model_cfg = ModelConfig(**MODELS[name]).validate()
+    trainer, state, data, key = build(model_cfg, a.batch, a.chunk, a.seed, False)
+    keys = jax.random.split(key, a.rows)
+    rows = trainer.init_rows(keys, jax.numpy.full((a.rows,), trainer.cfg.lr))
+    f_rows, ct_rows = compile_timed(trainer.train_chunk_rows, rows, data, keys, donate_argnums=(0,))
+    f_one, ct_one = compile_timed(trainer.train_chunk, state, data, key, donate_argnums=(0,))
+    box = {"rows": rows, "one": [jax.tree_util.tree_map(lambda x: x[i], rows) for i in range(a.rows)]}
+
+    def run_rows():
+        box["rows"], m = f_rows(box["rows"], data, keys)
+        return m
+
+    def run_sequential():
+        out = []
+        for i in range(a.rows):
+            box["one"][i], m = f_one(box["one"][i], data, keys[i])
+            out.append(m)
+        return out
+
+    times = interleaved({"rows": run_rows, "sequential": run_sequential}, warmup=a.warmup, repeats=a.repeats)
+    per = {k: a.rows * a.chunk / times[k]["median_s"] for k in times}  # row-steps per second
+    print(f"[pretrain] {name} ×{a.rows} rows: {per['rows']:.2f} vs {per['sequential']:.2f} row-steps/s sequential "
+          f"(x{per['rows'] / per['sequential']:.2f})", flush=True)
+    return {"model": name, "rows": a.rows, "row_steps_per_s": per, "run_per_chunk": times,
+            "compile_s": {"rows": ct_rows["total_s"], "one": ct_one["total_s"]}, "rows_vs_sequential": per["rows"] / per["sequential"]}
+
+
 def main(argv=None) -> dict:
     argv = list(sys.argv[1:] if argv is None else argv)
     a = parse(argv)
@@ -117,6 +150,8 @@ def main(argv=None) -> dict:
         "chunk_size": a.chunk,
         "models": {m: bench_model(m, a) for m in a.models},
     }
+    if a.rows:
+        payload["rows"] = bench_rows(a.models[0], a)
     write_result("pretrain_cpu", "pretrain_cpu.py", argv, a.quick, payload)
     return payload
 
