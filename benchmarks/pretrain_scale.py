@@ -10,7 +10,7 @@ Two sections, one process, one card:
   of the raw and the EMA parameters. The criterion: the candidate's final held-out loss within 2 % of the reference's.
 
     python benchmarks/pretrain_scale.py --out $OUT --dataset runs/gpu/hopper-me/hopper-medium-expert.hdf5   # GPU, ~9 min
-    .venv/bin/python benchmarks/pretrain_scale.py --quick --out /tmp/scale                                  # CPU smoke
+    .venv/bin/python benchmarks/pretrain_scale.py --quick --out runs/scale-quick                                # CPU smoke
 
 Writes <out>/pretrain_scale.json (rows, curves, ratios, machine facts) and <out>/pretrain_scale.png (the curves).
 """
