@@ -249,3 +249,27 @@ def test_bad_directories_are_refused(run, tmp_path):
         (broken / r["file"]).write_bytes((result.directory / r["file"]).read_bytes())
     with pytest.raises(PleInputError, match="shapes differ"):
         load_snapshot(broken, "final")
+
+
+def test_refill_copes_with_a_reset_state_that_repeats_an_array():
+    """The MJX envs' batched reset state holds one array in two leaves (obs and info['final_obs']); the refill of a
+    resume without replay donates its state to the prefill, so it must copy each leaf first (it failed with
+    "Attempt to donate the same buffer twice" on a halfcheetah expert's resume)."""
+    from ple_jax.behavior import sac
+    from ple_jax.behavior.train import training_wrapper
+
+    program = sac.SACProgram(envs.get_environment("fast"), TINY, training_wrapper(TINY.fresh_resets))
+    batched = program.env
+
+    class ObsTwice:  # the batched env, its reset state's final_obs the very array of its obs
+        def __getattr__(self, name):
+            return getattr(batched, name)
+
+        def reset(self, rng):
+            s = batched.reset(rng)
+            return s.replace(info={**s.info, "final_obs": s.obs})
+
+    state = program.start()
+    program.env = ObsTwice()
+    state = program.refill(state)
+    assert int(state.resumed_without_replay) == 1 and np.isfinite(np.asarray(state.buffer.data)).all()

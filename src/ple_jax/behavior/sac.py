@@ -159,7 +159,9 @@ class SACProgram:
         k_env, k_rb, k_pre, nxt = jax.random.split(state.refill_key, 4)
         fresh = state._replace(env=self.env.reset(jax.random.split(k_env, self.cfg.num_envs)), buffer=self.buffer.init(k_rb),
                                refill_key=nxt, resumed_without_replay=state.resumed_without_replay + 1)
-        return self.prefill(fresh, k_pre)
+        # a copy per leaf, as init's: prefill donates its input, and a reset state can hold one array in two leaves
+        # (halfcheetah's does; donating it twice is an error)
+        return self.prefill(jax.tree_util.tree_map(jnp.array, fresh), k_pre)
 
     # -- programs (brax's sac.train bodies, pmap removed) --------------------------------------
     def _experience(self, training: TrainingState, env_state, buffer_state, key):
