@@ -74,6 +74,7 @@ SLOWEST_FIRST = (
     "tests/faults/test_crash_resume.py",  # 153 s
     "tests/test_adapt.py",  # 130 s
     "tests/test_demo.py",  # 111 s
+    "tests/test_pretrain.py",  # ≈ 110 s with the bf16 and rows tests (estimated)
     "tests/test_cli.py",  # 76 s
     "tests/envs/test_gym_parity.py",  # 60 s
     "tests/behavior/test_behavior.py",  # 58 s
