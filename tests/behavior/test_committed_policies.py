@@ -31,8 +31,9 @@ def test_index_and_snapshots_load(directory):
     assert index["network"]["obs_size"] == env.observation_size and index["network"]["action_size"] == env.action_size
     assert set(index["labels"]) == {"expert", "medium", "final"}
     size = sum(f.stat().st_size for f in directory.iterdir())
-    # a medium run keeps one snapshot per ~10k env steps up to medium (medium-replay's policies, docs/DATASETS.md)
-    limit = 6e6 if directory.name.endswith("-medium") else 5e6
+    # a medium run keeps one snapshot per ~10k env steps up to medium (medium-replay's policies, docs/DATASETS.md); an
+    # expert run one per evaluation, 31 (≈ 9.2 MB) once resumed to its 3 M steps
+    limit = 6e6 if directory.name.endswith("-medium") else 10e6
     assert size < limit, f"{directory}: {size / 1e6:.1f} MB committed"
     for r in index["snapshots"]:
         snap = load_snapshot(directory, r["name"])
