@@ -66,26 +66,26 @@ def scored_toy(tmp_path_factory):
     return d / "toy.hdf5", d / "run", np.asarray((ep.rewards * ep.mask).sum(-1))
 
 
-# The slowest test files, slowest first (seconds per file on one pinned core of this project's 2-core
-# machine, from the junit XML of `pytest -n 2 --dist loadfile --junitxml=F`; whole suite 767 s there). `make test` passes --no-loadscope-reorder so that
-# pytest-xdist hands files out in this order: the longest jobs start first and the two workers finish
-# together, instead of one worker running the one-test demo file alone at the end.
+# The slowest test files, slowest first (seconds per file, summed over its tests, from the junit XML of
+# `pytest -n 2 --dist loadfile --junitxml=F` on this project's 2-core machine, 2026-12-22; whole suite 620 s there).
+# `make test` passes --no-loadscope-reorder so that pytest-xdist hands files out in this order: the longest jobs start
+# first and the two workers finish together, instead of one worker running the one-test demo file alone at the end.
 SLOWEST_FIRST = (
-    "tests/faults/test_crash_resume.py",  # 153 s
-    "tests/test_adapt.py",  # 130 s
-    "tests/test_demo.py",  # 111 s
-    "tests/test_pretrain.py",  # ≈ 110 s with the bf16 and rows tests (estimated)
-    "tests/test_cli.py",  # 76 s
-    "tests/envs/test_gym_parity.py",  # 60 s
-    "tests/behavior/test_behavior.py",  # 58 s
-    "tests/test_models.py",  # 54 s
-    "tests/baselines/test_compare_cli.py",  # 48 s
-    "tests/baselines/test_registry.py",  # 46 s
-    "tests/test_qd.py",  # 45 s
-    "tests/test_diagnose.py",  # 45 s
-    "tests/test_ablate.py",  # 45 s
-    "tests/label/test_label_adapt.py",  # 41 s
-    "tests/baselines/test_iql.py",  # 40 s
+    "tests/faults/test_crash_resume.py",  # 129 s
+    "tests/test_pretrain.py",  # 113 s
+    "tests/test_adapt.py",  # 97 s
+    "tests/test_demo.py",  # 95 s
+    "tests/test_cli.py",  # 62 s
+    "tests/envs/test_gym_parity.py",  # 52 s
+    "tests/baselines/test_registry.py",  # 43 s
+    "tests/baselines/test_iql.py",  # 37 s
+    "tests/behavior/test_behavior.py",  # 32 s
+    "tests/test_models.py",  # 30 s
+    "tests/test_diagnose.py",  # 28 s
+    "tests/faults/test_determinism.py",  # 28 s
+    "tests/baselines/test_compare_cli.py",  # 27 s
+    "tests/baselines/test_preference_transformer.py",  # 25 s
+    "tests/test_ablate.py",  # 25 s
 )
 
 
