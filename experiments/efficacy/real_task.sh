@@ -51,10 +51,14 @@ COMMON="--checkpoint $RUN/pretrain --dataset $DATA --task $TASK --teacher-querie
         --adapt.batch-size 32 --sample.v ${V:-1.0} --sample.n-steps 10 --sample.noise-scale $NOISE --episodes $EPISODES --seeds 1
         --replan-every $REPLAN --no-progress"
 
-stage_data() {  # both halves from the expert run (its 'medium' and 'expert' snapshots), as the committed controls were
-  # built before the separate <task>-medium runs existed; MEDIUM_POLICIES=experiments/behavior_policies/<task>-medium: D4RL's
+stage_data() {  # both halves from the expert run, pinned to the snapshots the committed controls used (built before the
+  # separate <task>-medium runs existed, and before any expert resume moves its labels); MEDIUM_POLICIES and PINS override
+  case "$TASK" in
+    hopper) pins="--snapshot medium=step_000108032 expert=step_001106432" ;;
+    walker2d) pins="--snapshot medium=step_000207872 expert=step_000806912" ;;
+  esac
   [ -f "$DATA" ] || $PLE data build "$NAME" --size "$SIZE" --medium-policies "${MEDIUM_POLICIES:-experiments/behavior_policies/$TASK}" \
-    --out "$DATA" --no-progress
+    ${PINS-$pins} --out "$DATA" --no-progress
   $PLE data info "$DATA" 2>/dev/null | grep -v '^Failed to import' > "$RES/data_info.json"
 }
 stage_pretrain() {

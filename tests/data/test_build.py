@@ -280,3 +280,25 @@ def test_rollout_writes_episodes_in_slot_order_so_lengths_are_not_biased_to_earl
     assert all((ep["observations"][:, 0] == 0).all() for ep in written)  # episode 0 of each slot
     assert written[-1]["timeouts"][-1] and not written[-1]["terminals"][-1]  # the budget cut is a truncation
     assert all(ep["terminals"][-1] for ep in written[:-1]) and len(stats.returns) == 7
+
+
+def test_pinned_snapshots_rebuild_a_dataset_after_its_run_moves_on(built, tmp_path):
+    """--snapshot expert=NAME: pinned to the label's own snapshot, the same bytes; pinned to another snapshot, that
+    one is rolled out (and recorded); a snapshot the run does not hold, a label other than medium/expert, or a
+    malformed flag is refused before any rollout."""
+    _, out = built
+    index = read_index(SMOKE)
+    expert = index["labels"]["expert"]
+    same = tmp_path / "same.hdf5"
+    build_dataset("hopper-expert", same, policies=SMOKE, size=SIZES["expert"], config=CFG, progress=False, snapshots={"expert": expert})
+    assert md5(same) == md5(out["expert"])
+    other = next(r["name"] for r in index["snapshots"] if r["name"] != expert)
+    moved = tmp_path / "moved.hdf5"
+    build_dataset("hopper-expert", moved, policies=SMOKE, size=SIZES["expert"], config=CFG, progress=False, snapshots={"expert": other})
+    assert read_summary(moved)["parts"][0]["snapshot"]["name"] == other
+    assert not np.array_equal(arrays(moved)["observations"], arrays(out["expert"])["observations"])
+    for pins, match in (({"expert": "step_999"}, "no snapshot 'step_999'"), ({"final": expert}, "only the medium and expert")):
+        with pytest.raises(PleInputError, match=match):
+            build_dataset("hopper-expert", tmp_path / "bad.hdf5", policies=SMOKE, size=160, config=CFG, progress=False, snapshots=pins)
+    assert main(["data", "build", "hopper-expert", "--policies", str(SMOKE), "--snapshot", "expert", "--out", str(tmp_path / "x.hdf5")]) == 2
+    assert not (tmp_path / "bad.hdf5").exists() and not (tmp_path / "x.hdf5").exists()

@@ -9,6 +9,7 @@ from typing import Annotated, Union
 
 import tyro
 from ple_jax.data.build import BuildConfig, build_dataset, dataset_info
+from ple_jax.errors import require
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,6 +35,9 @@ class Build:
     """env steps per compiled call (default 100 on CPU, 500 on GPU; part of the dataset's identity)"""
     episode_length: int = 1000
     """time limit per episode (D4RL and gymnasium: 1000)"""
+    snapshot: tuple[str, ...] = ()
+    """pin labels to snapshots, LABEL=NAME ..., e.g. --snapshot medium=step_000207872 expert=step_000806912 (medium |
+    expert, space-separated after one flag): rebuild a dataset of record after its policy run was resumed"""
     progress: bool = True
 
 
@@ -52,7 +56,11 @@ def run_data(c: Build | Info) -> None:
         return
     out = c.out if c.out is not None else Path("data") / f"{c.name}.hdf5"
     cfg = BuildConfig.for_backend(num_envs=c.num_envs, chunk_steps=c.chunk_steps, episode_length=c.episode_length)
-    s = build_dataset(c.name, out, seed=c.seed, policies=c.policies, medium_policies=c.medium_policies, size=c.size, overwrite=c.overwrite, config=cfg, progress=c.progress)
+    bad = [p for p in c.snapshot if p.count("=") != 1 or not all(p.split("="))]
+    require(not bad, f"--snapshot takes LABEL=NAME (e.g. expert=step_000806912), got {bad}")
+    pins = dict(p.split("=") for p in c.snapshot)
+    s = build_dataset(c.name, out, seed=c.seed, policies=c.policies, medium_policies=c.medium_policies, size=c.size, overwrite=c.overwrite,
+                      config=cfg, progress=c.progress, snapshots=pins)
     mean = "n/a" if s["return_mean"] is None else f"{s['return_mean']:.1f}"
     score = "n/a" if s["normalized_score_d4rl"] is None else f"{s['normalized_score_d4rl']:.1f}"
     print(f"{s['name']}: {s['num_transitions']} transitions, {s['num_episodes']} episodes "

@@ -193,6 +193,16 @@ def _largest_remainder(total: int, weights: np.ndarray) -> np.ndarray:
     return base + 1
 
 
+def pin_labels(task: str, index: dict, pins: Mapping[str, str]) -> dict:
+    """`index` with some labels pointed at named snapshots ({'expert': 'step_000806912'}), so that a dataset built from
+    a run keeps its snapshots after the run is resumed and its labels move. Refuses a snapshot the run does not hold."""
+    names = {r["name"] for r in index.get("snapshots", [])}
+    for label, name in pins.items():
+        require(label in ("medium", "expert"), f"{task}: only the medium and expert labels can be pinned, got {label!r}")
+        require(name in names, f"policy run for {task}: no snapshot {name!r} to pin {label!r} to (snapshots: {sorted(names)})")
+    return {**index, "labels": {**index.get("labels", {}), **pins}}
+
+
 def plan_parts(task: str, kind: str, size: int, index: dict | None, medium_index: dict | None = None) -> list[Part]:
     """The parts of dataset task-kind with `size` transitions in all (index: the policy run's index.json;
     medium_index: a separate medium run's, for medium, medium-replay and medium-expert's medium half)."""
@@ -501,6 +511,7 @@ def build_dataset(
     config: BuildConfig | None = None,
     reuse: Mapping[str, str | os.PathLike] | None = None,
     progress: bool = True,
+    snapshots: Mapping[str, str] | None = None,
 ) -> dict:
     """Build dataset `name` into the HDF5 file `out`; returns its summary (the file's `build` attribute).
 
@@ -513,6 +524,8 @@ def build_dataset(
     {'medium': m.hdf5, 'expert': e.hdf5} for medium-expert): a part found there with the same key stream,
     snapshot (sha256), budget, config and library versions is copied instead of rolled out again, which
     gives the same bytes. Every check runs before any rollout; a failed build leaves `out` as it was.
+    snapshots: {'medium' | 'expert': snapshot name} used instead of the runs' labels (pin_labels): a dataset of record
+    rebuilt after its policy run was resumed.
     """
 
     task, kind = parse_name(name)
@@ -535,7 +548,12 @@ def build_dataset(
         if kind in ("expert", "medium-expert") or "medium_policies" not in dirs:
             dirs["policies"] = default_policies(task) if policies is None else Path(policies)
     indexes = {role: _load_run(task, d) for role, d in dirs.items()}
-    parts = plan_parts(task, kind, size, indexes.get("policies"), indexes.get("medium_policies"))
+    planned = dict(indexes)
+    for label, snapshot in (snapshots or {}).items():  # medium from the medium run when there is one; expert from the policies
+        role = "medium_policies" if label == "medium" and "medium_policies" in planned else "policies"
+        require(role in planned, f"{name}: --snapshot {label}=... names no policy run this dataset reads")
+        planned[role] = pin_labels(task, planned[role], {label: snapshot})
+    parts = plan_parts(task, kind, size, planned.get("policies"), planned.get("medium_policies"))
     snaps = {}
     for p in parts:
         if p.snapshot is not None and (p.run, p.snapshot) not in snaps:
@@ -675,6 +693,7 @@ __all__ = [
     "default_policies",
     "parse_name",
     "part_key",
+    "pin_labels",
     "plan_parts",
     "dataset_info",
     "read_summary",
