@@ -32,8 +32,7 @@ import numpy as np
 from benchmarks.common import MODELS, block, compile_timed, interleaved, synthetic_episodes, write_result
 from benchmarks.conv_lowering import CELL_MODEL
 from ple_jax.config import DiffusionConfig, ModelConfig, PretrainConfig
-from ple_jax.data.normalization import fit_normalizer
-from ple_jax.pretrain.train import make_pretrain, prepare_data
+from ple_jax.pretrain.train import episode_normalizer, make_pretrain, prepare_data
 
 SIZES = {**MODELS, "cell": CELL_MODEL}
 REFERENCE = (32, "float32")  # the paper's pretraining: batch 32 (Diffuser's), float32, lr 2e-4
@@ -203,8 +202,7 @@ def main(argv=None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     train_eps, heldout_eps = load_episodes(a, ModelConfig(**SIZES[a.model]))
     mcfg = model_cfg(a, train_eps)
-    feats = np.concatenate([np.asarray(train_eps.observations), np.asarray(train_eps.actions)], -1)
-    normalizer = fit_normalizer(feats, np.asarray(train_eps.mask), "cdf")  # fitted on the training episodes only
+    normalizer = episode_normalizer(train_eps)  # fitted on the training episodes only
     train, heldout = prepare_data(train_eps, mcfg, normalizer), prepare_data(heldout_eps, mcfg, normalizer)
     payload = {"model": {"name": a.model, "obs_dim": mcfg.obs_dim, "act_dim": mcfg.act_dim, "horizon": mcfg.horizon,
                          "dim": mcfg.dim, "dim_mults": list(mcfg.dim_mults)},

@@ -159,8 +159,8 @@ class SACProgram:
         k_env, k_rb, k_pre, nxt = jax.random.split(state.refill_key, 4)
         fresh = state._replace(env=self.env.reset(jax.random.split(k_env, self.cfg.num_envs)), buffer=self.buffer.init(k_rb),
                                refill_key=nxt, resumed_without_replay=state.resumed_without_replay + 1)
-        # a copy per leaf, as init's: prefill donates its input, and a reset state can hold one array in two leaves
-        # (halfcheetah's does; donating it twice is an error)
+        # a copy per leaf, as init's: prefill donates its input, and the MJX envs' batched reset state holds obs and
+        # info['final_obs'] as one array (donating it twice is an error)
         return self.prefill(jax.tree_util.tree_map(jnp.array, fresh), k_pre)
 
     # -- programs (brax's sac.train bodies, pmap removed) --------------------------------------

@@ -83,8 +83,8 @@ class EvalRun(NamedTuple):
     wall_s: float
     compile_s: float
     env_steps: int
-    chunk_episodes: int = 0
-    memory: ChunkPlan | None = None
+    chunk_episodes: int
+    memory: ChunkPlan | None
 
 
 def evaluation_keys(seeds, episodes: int, user_ids) -> tuple[jax.Array, jax.Array]:
@@ -229,7 +229,7 @@ def results_from_run(
         name: user_summary(run.returns[i], run.lengths[i], run.nan_actions[i], reference, {k: v[i] for k, v in run.criteria.items()})
         for i, name in enumerate(names)
     }
-    full = {"eval": {"episodes": cfg.episodes, "seeds": list(cfg.seeds), "n_steps": run.n_steps, "chunk_episodes": run.chunk_episodes or cfg.chunk()},
+    full = {"eval": {"episodes": cfg.episodes, "seeds": list(cfg.seeds), "n_steps": run.n_steps, "chunk_episodes": run.chunk_episodes},
             **(config or {})}
     return results_doc(task, method, users, cfg.seeds, cfg.episodes, run.n_steps, reference, full, n_query, run.wall_s, run.compile_s)
 

@@ -19,9 +19,6 @@ import jax.numpy as jnp
 from ple_jax.models.planner import Planner
 from ple_jax.types import Array, Params
 
-DTYPES = ("float32", "bfloat16")
-
-
 def compute_dtype(name: str):
     """'float32' | 'bfloat16' -> the jnp dtype."""
     return {"float32": jnp.float32, "bfloat16": jnp.bfloat16}[name]

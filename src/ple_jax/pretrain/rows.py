@@ -25,19 +25,19 @@ import numpy as np
 import optax
 
 from ple_jax import checkpoint as ckpt
-from ple_jax.data.episodes import Episodes, episode_means
-from ple_jax.data.normalization import Normalizer, fit_normalizer
+from ple_jax.data.episodes import Episodes
+from ple_jax.data.normalization import Normalizer
 from ple_jax.errors import require
-from ple_jax.models.encoder import calibrate_encoder
 from ple_jax.pretrain.train import (
     Pretrainer,
     TrainState,
-    truncate_metrics,
+    calibrate_state,
     check_dataset,
-    make_pretrain,
+    episode_normalizer,
     normalizer_payload,
     normalizer_template,
     prepare_data,
+    truncate_metrics,
 )
 from ple_jax.progress import host_loop, progress_bar
 
@@ -67,9 +67,7 @@ def fit_rows(
     lrs = np.full(r, float(cfg.lr), np.float32) if lrs is None else np.asarray(lrs, np.float32)
     require(lrs.shape == (r,) and bool((lrs > 0).all()), f"fit_rows: lrs must be [{r}] positive rates, got {lrs}")
     facts = {**check_dataset(episodes, trainer.model_cfg, dataset_name), "name": dataset_name}
-    feats = np.concatenate([np.asarray(episodes.observations), np.asarray(episodes.actions)], -1)
-    normalizer = fit_normalizer(feats, np.asarray(episodes.mask), normalizer_kind)
-    data = prepare_data(episodes, trainer.model_cfg, normalizer)
+    normalizer = episode_normalizer(episodes, normalizer_kind)  # a resume checks its meta against it, then restores it
     init_keys = jax.vmap(lambda k: jax.random.fold_in(k, 0))(jnp.asarray(keys))
     train_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(jnp.asarray(keys))
     meta = _rows_meta(trainer, facts, normalizer, keys, lrs)
@@ -85,11 +83,9 @@ def fit_rows(
             restored = ckpt.restore(mngr, step, template)
             state, n = restored["state"], restored["normalizer"]
             normalizer = Normalizer(n["a"], n["b"], n["quantiles"], normalizer_kind)
+    data = prepare_data(episodes, trainer.model_cfg, normalizer)
     if state is None:
-        state = trainer.init_rows(init_keys, jnp.asarray(lrs))
-        means = episode_means(data.context)
-        cal = lambda p: {**p, "encoder": jax.vmap(lambda e: calibrate_encoder(e, means))(p["encoder"])}  # noqa: E731
-        state = state.replace(params=cal(state.params), ema_params=cal(state.ema_params))
+        state = calibrate_state(trainer.init_rows(init_keys, jnp.asarray(lrs)), data, rows=True)
     start = int(np.asarray(state.step)[0])
     n_chunks = max(0, math.ceil((cfg.n_steps - start) / cfg.chunk_size))
     log = None
@@ -133,11 +129,11 @@ def save_row(trainer: Pretrainer, states: TrainState, row: int, normalizer: Norm
     """Write row `row` as an ordinary pretraining run dir (load_pretrained, `ple-jax adapt`, `evaluate` read it); its
     meta records the row's own learning rate, read off its optimiser state."""
     state = row_state(states, row)
-    lr = float(optax.tree_utils.tree_get(state.opt_state, "learning_rate"))
-    row_trainer = make_pretrain(trainer.model_cfg, trainer.diffusion_cfg, trainer.cfg.replace(lr=lr))
     facts = {**check_dataset(episodes, trainer.model_cfg, dataset_name), "name": dataset_name}
+    meta = trainer.meta(facts, normalizer)
+    meta["pretrain"]["lr"] = float(optax.tree_utils.tree_get(state.opt_state, "learning_rate"))
     mngr = ckpt.manager(Path(run_dir) / "checkpoints")
-    ckpt.save(mngr, int(state.step), {"state": state, "normalizer": normalizer_payload(normalizer)}, row_trainer.meta(facts, normalizer))
+    ckpt.save(mngr, int(state.step), {"state": state, "normalizer": normalizer_payload(normalizer)}, meta)
     return Path(run_dir)
 
 

@@ -251,6 +251,22 @@ def restore_state(trainer: Pretrainer, mngr, step: int, meta: dict) -> tuple[Tra
     return state.replace(opt_state=opt_state), restored["normalizer"]
 
 
+def episode_normalizer(episodes: Episodes, kind: str = "cdf") -> Normalizer:
+    """The normaliser pretraining fits: over [obs ‖ act] of the episodes' valid steps."""
+    feats = np.concatenate([np.asarray(episodes.observations), np.asarray(episodes.actions)], -1)
+    return fit_normalizer(feats, np.asarray(episodes.mask), kind)
+
+
+def calibrate_state(state: TrainState, data: PretrainData, rows: bool = False) -> TrainState:
+    """A fresh state with the encoder's frozen calibration from the data (models/encoder.py) in params and EMA;
+    rows: states with a leading [R] axis (every row gets the same statistics)."""
+    means = episode_means(data.context)
+    one = lambda e: calibrate_encoder(e, means)  # noqa: E731
+    encoder = jax.vmap(one) if rows else one
+    cal = lambda p: {**p, "encoder": encoder(p["encoder"])}  # noqa: E731
+    return state.replace(params=cal(state.params), ema_params=cal(state.ema_params))
+
+
 def normalizer_payload(n: Normalizer) -> dict:
     return {"a": n.a, "b": n.b, "quantiles": n.quantiles}
 
@@ -345,13 +361,10 @@ def fit(
     if state is None:
         state = trainer.init(jax.random.fold_in(key, 0))
     if normalizer is None:
-        feats = np.concatenate([np.asarray(episodes.observations), np.asarray(episodes.actions)], -1)
-        normalizer = fit_normalizer(feats, np.asarray(episodes.mask), normalizer_kind)
+        normalizer = episode_normalizer(episodes, normalizer_kind)
     data = prepare_data(episodes, trainer.model_cfg, normalizer)
-    if int(state.step) == 0:  # fresh run: frozen encoder calibration from the data (models/encoder.py)
-        means = episode_means(data.context)
-        cal = lambda p: {**p, "encoder": calibrate_encoder(p["encoder"], means)}
-        state = state.replace(params=cal(state.params), ema_params=cal(state.ema_params))
+    if int(state.step) == 0:  # fresh run: frozen encoder calibration from the data
+        state = calibrate_state(state, data)
     meta = trainer.meta(facts, normalizer)
     if run_info is not None:
         meta["run"] = run_info
